@@ -1,0 +1,38 @@
+"""The ``bonestrain`` command."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import BonestrainError
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="bonestrain", description="Bone strain during movement")
+    sub = p.add_subparsers(dest="command", required=True)
+    d = sub.add_parser("demo", help="gait2392 subject01 walking -> LHDL tibia strains")
+    d.add_argument("--out", default="demo_out", help="output directory (must not exist or be empty)")
+    d.add_argument("--mesh-size", type=float, default=2.5, help="target tet edge length, mm (default 2.5)")
+    d.add_argument("--t-start", type=float, default=None, help="start time, s (default: right heel strike)")
+    d.add_argument("--t-end", type=float, default=None, help="end time, s (default: next right heel strike)")
+    d.add_argument("--solver", default=None, choices=["pardiso", "cholmod", "superlu"])
+    d.add_argument("--muscles", default=None, help="comma-separated muscles (default: all on tibia_r)")
+    d.add_argument("--no-report", action="store_true")
+    d.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    try:
+        if args.command == "demo":
+            from .pipeline import DemoConfig, run_demo
+            cfg = DemoConfig(mesh_size_m=args.mesh_size * 1e-3, t_start=args.t_start, t_end=args.t_end,
+                             solver=args.solver,
+                             muscles=tuple(m.strip() for m in args.muscles.split(",")) if args.muscles else None)
+            out = run_demo(args.out, cfg, quiet=args.quiet, make_report=not args.no_report)
+            print(out)
+    except BonestrainError as exc:
+        print(f"bonestrain: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""Vectorised assembly of linear-elastic stiffness and mass matrices.
+
+No Python loop over elements: per quadrature point, the Jacobians, shape-function
+gradients and element matrices of a whole chunk of elements are computed with
+NumPy broadcasting, then scattered into a CSR matrix in one COO -> CSR pass.
+Chunks bound the memory of the (m, 3n, 3n) element-matrix stack.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import GeometryError
+from .elements import Element, element_for
+
+CHUNK = 100_000  # elements per chunk: 100k tet4 element matrices are 115 MB
+
+
+def shape_gradients(points: np.ndarray, cells: np.ndarray, element: Element, xi: np.ndarray):
+    """Physical gradients dN/dx (m, q, n, 3) and Jacobian determinants (m, q) at
+    natural points ``xi`` (q, 3). Raises GeometryError on inverted elements."""
+    N, dN = element.shape(xi)  # (q, n), (q, n, 3)
+    X = points[cells]  # (m, n, 3)
+    J = np.einsum("qni,enj->eqij", dN, X)  # J_ij = dx_j / dxi_i
+    det = np.linalg.det(J)
+    if (det <= 0).any():
+        bad = np.flatnonzero((det <= 0).any(axis=1))
+        raise GeometryError(f"{len(bad)} inverted or degenerate {element.name} elements "
+                            f"(first: element {bad[0]}, min det J {det.min():.3e})")
+    invJ = np.linalg.inv(J)
+    dNdx = np.einsum("eqji,qni->eqnj", invJ, dN)
+    return dNdx, det
+
+
+def strain_displacement(dNdx: np.ndarray) -> np.ndarray:
+    """B matrices (..., 6, 3n) from gradients (..., n, 3); Voigt xx yy zz yz xz xy
+    with engineering shear strains."""
+    n = dNdx.shape[-2]
+    B = np.zeros(dNdx.shape[:-2] + (6, 3 * n))
+    dx, dy, dz = dNdx[..., 0], dNdx[..., 1], dNdx[..., 2]
+    B[..., 0, 0::3] = dx
+    B[..., 1, 1::3] = dy
+    B[..., 2, 2::3] = dz
+    B[..., 3, 1::3] = dz
+    B[..., 3, 2::3] = dy
+    B[..., 4, 0::3] = dz
+    B[..., 4, 2::3] = dx
+    B[..., 5, 0::3] = dy
+    B[..., 5, 1::3] = dx
+    return B
+
+
+def element_dofs(cells: np.ndarray) -> np.ndarray:
+    return (3 * cells[:, :, None] + np.arange(3)).reshape(len(cells), -1)
+
+
+def _scatter(cells, blocks_iter, n_dof) -> sp.csr_matrix:
+    rows, cols, vals = [], [], []
+    for sl, Ke in blocks_iter:
+        dofs = element_dofs(cells[sl])
+        k = dofs.shape[1]
+        rows.append(np.repeat(dofs, k, axis=1).ravel())
+        cols.append(np.tile(dofs, (1, k)).ravel())
+        vals.append(Ke.ravel())
+    A = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(n_dof, n_dof)).tocsr()
+    A.sum_duplicates()
+    return A
+
+
+def _chunks(m):
+    for s in range(0, m, CHUNK):
+        yield slice(s, min(m, s + CHUNK))
+
+
+def stiffness_matrix(points: np.ndarray, cells: np.ndarray, D: np.ndarray) -> sp.csr_matrix:
+    """Global stiffness K = sum_e sum_q w_q det J B^T D_e B (SI: N/m).
+
+    ``D`` is (m, 6, 6) per element (or (6, 6) for one material).
+    """
+    el = element_for(cells)
+    D = np.broadcast_to(D, (len(cells), 6, 6))
+
+    def blocks():
+        for sl in _chunks(len(cells)):
+            dNdx, det = shape_gradients(points, cells[sl], el, el.quad_points)
+            B = strain_displacement(dNdx)  # (m, q, 6, 3n)
+            wdet = det * el.quad_weights
+            DB = np.einsum("eij,eqjk->eqik", D[sl], B)
+            yield sl, np.einsum("eq,eqji,eqjk->eik", wdet, B, DB)
+
+    return _scatter(cells, blocks(), 3 * len(points))
+
+
+def mass_matrix(points: np.ndarray, cells: np.ndarray, density) -> sp.csr_matrix:
+    """Consistent mass matrix, per-element density (kg/m^3). Integrated with a rule
+    of degree >= 2 (tet4 uses the tet10 rule) so that it is exact for linear N."""
+    from .elements import TET10
+    el = element_for(cells)
+    qp, qw = (TET10.quad_points, TET10.quad_weights) if el.name == "tet4" else (el.quad_points, el.quad_weights)
+    rho = np.broadcast_to(np.asarray(density, float), (len(cells),))
+    N, _ = el.shape(qp)
+
+    def blocks():
+        for sl in _chunks(len(cells)):
+            _, det = shape_gradients(points, cells[sl], el, qp)
+            Ms = np.einsum("e,eq,q,qa,qb->eab", rho[sl], det, qw, N, N)  # scalar (n, n)
+            n = Ms.shape[1]
+            M = np.zeros((len(Ms), 3 * n, 3 * n))
+            for d in range(3):
+                M[:, d::3, d::3] = Ms
+            yield sl, M
+
+    return _scatter(cells, blocks(), 3 * len(points))
+
+
+def element_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    el = element_for(cells)
+    _, det = shape_gradients(points, cells, el, el.quad_points)
+    return det @ el.quad_weights
+
+
+def centroid_B(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """B matrices (m, 6, 3n) at each element's centroid (exact for tet4)."""
+    el = element_for(cells)
+    xi = el.ref_nodes[:4].mean(axis=0, keepdims=True) if el.name != "hex8" else np.zeros((1, 3))
+    dNdx, _ = shape_gradients(points, cells, el, xi)
+    return strain_displacement(dNdx[:, 0])
+
+
+def element_strains(points: np.ndarray, cells: np.ndarray, U: np.ndarray, B=None) -> np.ndarray:
+    """Centroid strains (m, 6[, k]) for displacement vector(s) U (3n[, k])."""
+    B = centroid_B(points, cells) if B is None else B
+    dofs = element_dofs(cells)
+    if U.ndim == 1:
+        return np.einsum("eij,ej->ei", B, U[dofs])
+    return np.einsum("eij,ejk->eik", B, U[dofs])

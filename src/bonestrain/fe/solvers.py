@@ -1,0 +1,94 @@
+"""Sparse direct solvers for symmetric positive definite stiffness matrices.
+
+One factorization, many right-hand sides. Back-ends by preference:
+PARDISO (Intel MKL, through pypardiso; Schenk & Gaertner 2004), CHOLMOD
+(SuiteSparse, through scikit-sparse; Chen et al. 2008), then SciPy's SuperLU as
+a warned fallback (it is far slower and more memory hungry on 3D elasticity).
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import SingularModelError
+
+
+def available_backends() -> list[str]:
+    out = []
+    try:
+        import pypardiso  # noqa: F401
+        out.append("pardiso")
+    except ImportError:
+        pass
+    try:
+        from sksparse.cholmod import cholesky  # noqa: F401
+        out.append("cholmod")
+    except ImportError:
+        pass
+    out.append("superlu")
+    return out
+
+
+@dataclass
+class Factorization:
+    """A factorized SPD matrix: ``solve(B)`` for one or many right-hand sides."""
+
+    backend: str
+    n: int
+    factor_seconds: float
+    _impl: object
+    _matrix: object = None
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        B = np.asarray(B, float)
+        if self.backend == "pardiso":
+            X = self._impl.solve(self._matrix, np.ascontiguousarray(B))
+        elif self.backend == "cholmod":
+            X = self._impl(B)
+        else:
+            X = self._impl.solve(B)
+        if not np.all(np.isfinite(X)):
+            raise SingularModelError(f"{self.backend}: solution has non-finite values: "
+                                     "the stiffness matrix is singular")
+        return X.reshape(B.shape)
+
+
+def factorize(K: sp.spmatrix, backend: str | None = None) -> Factorization:
+    """Factorize SPD ``K`` once. ``backend`` None picks the best available."""
+    backend = backend or available_backends()[0]
+    K = sp.csr_matrix(K)
+    t = time.perf_counter()
+    if backend == "pardiso":
+        import pypardiso
+        solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
+        solver.set_phase(12)
+        A = sp.triu(K, format="csr")  # PARDISO mtype 2 reads the upper triangle
+        A.sort_indices()
+        try:
+            solver.factorize(A)
+        except Exception as exc:
+            raise SingularModelError(f"PARDISO factorization failed ({exc}): the stiffness "
+                                     "matrix is not positive definite (unconstrained or "
+                                     "disconnected parts?)") from None
+        return Factorization("pardiso", K.shape[0], time.perf_counter() - t, solver, A)
+    if backend == "cholmod":
+        from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
+        try:
+            f = cholesky(sp.csc_matrix(K))
+        except CholmodNotPositiveDefiniteError as exc:
+            raise SingularModelError(f"CHOLMOD: stiffness matrix not positive definite ({exc})") from None
+        return Factorization("cholmod", K.shape[0], time.perf_counter() - t, f)
+    if backend == "superlu":
+        import scipy.sparse.linalg as spla
+        warnings.warn("no PARDISO or CHOLMOD found: falling back to SciPy SuperLU, "
+                          "which is slow and memory hungry for 3D elasticity", RuntimeWarning, stacklevel=2)
+        try:
+            f = spla.splu(sp.csc_matrix(K), permc_spec="MMD_AT_PLUS_A")
+        except RuntimeError as exc:
+            raise SingularModelError(f"SuperLU: stiffness matrix is singular ({exc})") from None
+        return Factorization("superlu", K.shape[0], time.perf_counter() - t, f)
+    raise ValueError(f"unknown solver backend '{backend}' (have {', '.join(available_backends())})")

@@ -1,0 +1,112 @@
+"""Linear static analysis with fixed degrees of freedom and many load cases.
+
+The free-free block K_ff is factorized once; every unit load case is one
+right-hand side; any later combination of them is a matrix product (the bone is
+linear elastic, so the response to sum_j c_j f_j is sum_j c_j u_j).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import SingularModelError
+from .solvers import Factorization, factorize
+
+RIGID_MODE_NAMES = ("translation x", "translation y", "translation z",
+                    "rotation about x", "rotation about y", "rotation about z")
+
+
+def rigid_body_modes(points: np.ndarray) -> np.ndarray:
+    """(3n, 6) rigid-body displacement fields: 3 translations, 3 rotations about the
+    centroid (the near-null-space of the unconstrained stiffness)."""
+    c = points - points.mean(axis=0)
+    n = len(points)
+    R = np.zeros((3 * n, 6))
+    for d in range(3):
+        R[d::3, d] = 1.0
+    # rotation about axis a: u = e_a x r
+    R[1::3, 3], R[2::3, 3] = -c[:, 2], c[:, 1]
+    R[0::3, 4], R[2::3, 4] = c[:, 2], -c[:, 0]
+    R[0::3, 5], R[1::3, 5] = -c[:, 1], c[:, 0]
+    return R
+
+
+def check_constrained(points: np.ndarray, fixed_dofs: np.ndarray, *, tol: float = 1e-8) -> None:
+    """Raise SingularModelError naming the rigid-body modes that the fixed DOFs
+    leave free (the supports must remove all six)."""
+    R = rigid_body_modes(points)
+    scale = np.abs(R).max(axis=0)
+    Rc = R[fixed_dofs] / scale
+    if len(fixed_dofs) == 0:
+        raise SingularModelError("model has no supports: all six rigid-body modes are free "
+                                 f"({', '.join(RIGID_MODE_NAMES)})")
+    _, s, vt = np.linalg.svd(Rc, full_matrices=True)
+    s = np.concatenate([s, np.zeros(6 - len(s))]) if len(s) < 6 else s
+    free = vt[s < tol * max(s.max(), 1.0)]
+    if len(free):
+        names = []
+        for v in free:
+            k = int(np.argmax(np.abs(v)))
+            names.append(RIGID_MODE_NAMES[k])
+        raise SingularModelError(f"supports leave {len(free)} rigid-body mode(s) free: "
+                                 f"{', '.join(names)}; fix more degrees of freedom")
+
+
+@dataclass
+class StaticSolution:
+    U: np.ndarray  # (3n, k) displacements per load case
+    reactions: np.ndarray  # (3n, k): K u - f (non-zero on fixed DOFs only)
+    timings: dict = field(default_factory=dict)
+
+
+@dataclass
+class StaticModel:
+    """K with fixed DOFs eliminated and factorized once."""
+
+    K: sp.csr_matrix
+    fixed_dofs: np.ndarray
+    free_dofs: np.ndarray
+    factor: Factorization
+
+    @classmethod
+    def build(cls, K: sp.csr_matrix, points: np.ndarray, fixed_dofs, backend=None) -> "StaticModel":
+        fixed = np.unique(np.asarray(fixed_dofs, dtype=np.int64))
+        check_constrained(points, fixed)
+        diag = K.diagonal()
+        orphan = np.flatnonzero(diag <= 0)
+        if len(orphan):
+            raise SingularModelError(f"{len(orphan)} DOFs have no stiffness (node "
+                                     f"{orphan[0] // 3} belongs to no element)")
+        free = np.setdiff1d(np.arange(K.shape[0]), fixed)
+        Kff = K[free][:, free]
+        return cls(K, fixed, free, factorize(Kff, backend))
+
+    def solve(self, F: np.ndarray) -> StaticSolution:
+        """Displacements and reactions for load vectors F (3n[, k]) with zero
+        prescribed displacement on the fixed DOFs."""
+        F = np.asarray(F, float)
+        one = F.ndim == 1
+        F2 = F[:, None] if one else F
+        t = time.perf_counter()
+        U = np.zeros_like(F2)
+        U[self.free_dofs] = self.factor.solve(F2[self.free_dofs])
+        t_solve = time.perf_counter() - t
+        Rxn = self.K @ U - F2
+        Rxn[self.free_dofs] = 0.0
+        sol = StaticSolution(U[:, 0] if one else U, Rxn[:, 0] if one else Rxn,
+                             {"solve_s": t_solve, "factor_s": self.factor.factor_seconds,
+                              "backend": self.factor.backend, "n_rhs": F2.shape[1]})
+        return sol
+
+
+def resultant(points: np.ndarray, forces: np.ndarray, about=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Force and moment resultant (6[, k]) of nodal forces (3n[, k]) about a point."""
+    f = forces.reshape(len(points), 3, -1)
+    r = (points - np.asarray(about))[:, :, None]
+    F = f.sum(axis=0)
+    M = np.cross(r, f, axis=1).sum(axis=0)
+    out = np.concatenate([F, M], axis=0)
+    return out[:, 0] if forces.ndim == 1 else out

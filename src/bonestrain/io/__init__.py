@@ -1,0 +1,1 @@
+"""File formats at the edges: VTU meshes, polydata, result tables."""

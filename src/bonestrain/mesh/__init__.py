@@ -1,0 +1,1 @@
+"""Surfaces and volume meshes: readers, watertightness checks, tetrahedral meshing."""

@@ -1,0 +1,1 @@
+"""Musculoskeletal stage: OpenSim runs, OpenSim file formats, load histories."""

@@ -1,0 +1,319 @@
+"""The LoadHistory artifact: every load on one bone over a movement, in that
+bone's body frame, and its extraction from an OpenSim model run.
+
+Conventions (stated in every output):
+- Frame: the OpenSim body frame of the bone (``tibia_r``: origin at the knee
+  joint centre, y along the shank towards the knee, x anterior, z to the right).
+- Joint reactions are the force and moment that the *neighbouring* body applies
+  *on this bone* through the joint (OpenSim JointReaction with ``on_body`` set to
+  this bone: ``child`` for the knee, ``parent`` for the ankle), acting at the
+  joint frame origin on this bone (``joint_point``), muscle forces excluded.
+- Muscle loads: OpenSim applies a muscle's tension at each path point that
+  begins or ends a path segment crossing to another body
+  (``GeometryPath::addInEquivalentForces``); each such point on this bone is an
+  *attachment* with its location and the unit direction of the pull (towards the
+  neighbouring point on the other body) per frame, as the MuscleForceDirection
+  plug-in reports them (seed 004).
+- Kinematics: acceleration of the body origin, angular velocity and angular
+  acceleration, all expressed in the body frame; gravity expressed in the body
+  frame.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, ModelError
+
+
+@dataclass(frozen=True)
+class LoadHistory:
+    body: str
+    time: np.ndarray  # (n,)
+    mass: float
+    mass_center: np.ndarray  # (3,) body frame
+    inertia: np.ndarray  # (3, 3) about the mass centre, body frame
+    joint_names: tuple[str, ...]
+    joint_force: np.ndarray  # (J, n, 3) on this bone, body frame, N
+    joint_moment: np.ndarray  # (J, n, 3) at joint_point, N m
+    joint_point: np.ndarray  # (J, 3) body frame, m
+    muscle_names: tuple[str, ...]
+    muscle_force: np.ndarray  # (M, n) tension, N
+    attachment_muscle: np.ndarray  # (A,) index into muscle_names
+    attachment_names: tuple[str, ...]  # path point names
+    attachment_point: np.ndarray  # (A, n, 3) body frame, NaN where inactive
+    attachment_direction: np.ndarray  # (A, n, 3) unit pull direction, 0 where inactive
+    origin_acceleration: np.ndarray  # (n, 3) body frame, m/s^2
+    angular_velocity: np.ndarray  # (n, 3) body frame, rad/s
+    angular_acceleration: np.ndarray  # (n, 3) body frame, rad/s^2
+    gravity: np.ndarray  # (n, 3) body frame, m/s^2
+    body_weight: float  # N, of the whole subject
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.time)
+
+    def attachment_forces(self) -> np.ndarray:
+        """(A, n, 3) force of each attachment on the bone, body frame."""
+        F = self.muscle_force[self.attachment_muscle]  # (A, n)
+        return F[:, :, None] * self.attachment_direction
+
+    def free_body_residual(self) -> np.ndarray:
+        """(n, 6) residual [force, moment about the mass centre] of the bone's
+        equation of motion: sum of joint reactions + muscle forces + m g - m a_G
+        and sum of moments - (I alpha + omega x I omega). Zero for a consistent
+        load set; non-zero from OpenSim's residual/reserve actuators and the
+        kinematic inconsistency of measured motion."""
+        c = self.mass_center
+        w, al, a0 = self.angular_velocity, self.angular_acceleration, self.origin_acceleration
+        a_G = a0 + np.cross(al, c) + np.cross(w, np.cross(w, c))
+        F = self.joint_force.sum(axis=0) + self.attachment_forces_sum() + self.mass * (self.gravity - a_G)
+        M = np.zeros_like(F)
+        for j in range(len(self.joint_names)):
+            M += self.joint_moment[j] + np.cross(self.joint_point[j] - c, self.joint_force[j])
+        fa = self.attachment_forces()
+        pa = np.nan_to_num(self.attachment_point)
+        M += np.cross(pa - c, fa).sum(axis=0)
+        Iw = w @ self.inertia.T
+        M -= al @ self.inertia.T + np.cross(w, Iw)
+        return np.concatenate([F, M], axis=1)
+
+    def attachment_forces_sum(self) -> np.ndarray:
+        return self.attachment_forces().sum(axis=0)
+
+    # -- file round trip ---------------------------------------------------
+    def save(self, folder: str | Path) -> Path:
+        """Write ``load_history.npz`` (complete), ``load_history.csv`` (the wide
+        table of DESIGN.md) and ``attachments.json``."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        arrays = {k: getattr(self, k) for k in (
+            "time", "mass_center", "inertia", "joint_force", "joint_moment", "joint_point",
+            "muscle_force", "attachment_muscle", "attachment_point", "attachment_direction",
+            "origin_acceleration", "angular_velocity", "angular_acceleration", "gravity")}
+        np.savez_compressed(folder / "load_history.npz", **arrays,
+                            header=json.dumps({"body": self.body, "mass": self.mass,
+                                               "body_weight": self.body_weight,
+                                               "joint_names": self.joint_names,
+                                               "muscle_names": self.muscle_names,
+                                               "attachment_names": self.attachment_names,
+                                               "meta": self.meta}))
+        cols, data = ["time"], [self.time]
+        for j, name in enumerate(self.joint_names):
+            for q, arr in (("f", self.joint_force[j]), ("m", self.joint_moment[j])):
+                for d, ax in enumerate("xyz"):
+                    cols.append(f"{name}_on_{self.body}_{q}{ax}")
+                    data.append(arr[:, d])
+        for i, m in enumerate(self.muscle_names):
+            cols.append(f"{m}_force")
+            data.append(self.muscle_force[i])
+        res = self.free_body_residual()
+        for d, lab in enumerate(["fx", "fy", "fz", "mx", "my", "mz"]):
+            cols.append(f"free_body_residual_{lab}")
+            data.append(res[:, d])
+        with open(folder / "load_history.csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["# frame: %s body frame; joint reactions are loads ON %s at joint_point; "
+                        "SI units (N, N m)" % (self.body, self.body)])
+            w.writerow(cols)
+            w.writerows(np.column_stack(data).tolist())
+        att = [{"muscle": self.muscle_names[self.attachment_muscle[a]], "point": self.attachment_names[a],
+                "mean_location_m": np.nanmean(self.attachment_point[a], axis=0).tolist()}
+               for a in range(len(self.attachment_names))]
+        (folder / "attachments.json").write_text(json.dumps(
+            {"body": self.body, "joint_point_m": dict(zip(self.joint_names, self.joint_point.tolist())),
+             "attachments": att}, indent=1))
+        return folder / "load_history.npz"
+
+    @classmethod
+    def load(cls, path: str | Path) -> "LoadHistory":
+        path = Path(path)
+        try:
+            z = np.load(path, allow_pickle=False)
+            h = json.loads(str(z["header"]))
+        except (OSError, KeyError, ValueError) as exc:
+            raise InputError(f"{path}: not a bonestrain load history ({exc})") from None
+        return cls(body=h["body"], mass=h["mass"], body_weight=h["body_weight"],
+                   joint_names=tuple(h["joint_names"]), muscle_names=tuple(h["muscle_names"]),
+                   attachment_names=tuple(h["attachment_names"]), meta=h["meta"],
+                   **{k: z[k] for k in z.files if k != "header"})
+
+    def select_frames(self, keep: np.ndarray) -> "LoadHistory":
+        d = dict(self.__dict__)
+        for k in ("time", "origin_acceleration", "angular_velocity", "angular_acceleration", "gravity"):
+            d[k] = getattr(self, k)[keep]
+        for k in ("joint_force", "joint_moment", "attachment_point", "attachment_direction"):
+            d[k] = getattr(self, k)[:, keep]
+        d["muscle_force"] = self.muscle_force[:, keep]
+        return LoadHistory(**d)
+
+
+def _mat33(rot) -> np.ndarray:
+    return np.array([[rot.get(i, j) for j in range(3)] for i in range(3)])
+
+
+def _vec3(v) -> np.ndarray:
+    return np.array([v.get(0), v.get(1), v.get(2)])
+
+
+def extract_load_history(model_path, coordinates_path, so_forces, joint_reactions, *,
+                         body: str = "tibia_r", joints=(("knee_r", "child"), ("ankle_r", "parent")),
+                         muscles=None, lowpass_hz: float = 6.0, progress=None) -> LoadHistory:
+    """Build a LoadHistory for ``body`` from an OpenSim model, its IK coordinates
+    (filtered as the tools filter them), the SO actuator forces and the JRA
+    results (both :class:`Storage`). ``muscles`` restricts the muscles (each must
+    exist and cross the body); None takes every muscle with a path point on it.
+    """
+    import opensim as osim
+
+    from .opensim_run import check_names, load_model
+
+    model = load_model(model_path)
+    check_names(model, bodies=[body], joints=[j for j, _ in joints], source=str(model_path))
+    if muscles is not None:
+        check_names(model, muscles=muscles, source=str(model_path))
+    state = model.initSystem()
+    b = model.getBodySet().get(body)
+
+    # Coordinates as the OpenSim tools see them: radians, padded, IIR low-pass,
+    # then GCV splines (Woltring 1986) for values and derivatives.
+    sto = osim.Storage(str(coordinates_path))
+    if sto.isInDegrees():
+        model.getSimbodyEngine().convertDegreesToRadians(sto)
+    sto.pad(sto.getSize() // 2)
+    if lowpass_hz > 0:
+        sto.lowpassIIR(lowpass_hz)
+    splines = osim.GCVSplineSet(5, sto)
+    coords = model.getCoordinateSet()
+    names_in_file = {splines.get(i).getName(): i for i in range(splines.getSize())}
+    cidx = [(coords.get(i), names_in_file.get(coords.get(i).getName())) for i in range(coords.getSize())]
+
+    def set_state(t, vel=True):
+        for c, k in cidx:
+            if k is None or c.getLocked(state):
+                continue
+            c.setValue(state, splines.get(k).calcValue(osim.Vector(1, t)), False)
+            if vel:
+                d = osim.StdVectorInt()
+                d.append(0)
+                c.setSpeedValue(state, splines.get(k).calcDerivative(d, osim.Vector(1, t)))
+        model.realizeVelocity(state) if vel else model.realizePosition(state)
+
+    times = np.asarray(so_forces.time)
+    n = len(times)
+    # Muscles crossing the body
+    ms = model.getMuscles()
+    all_muscles = [ms.get(i) for i in range(ms.getSize())]
+    set_state(float(times[0]))
+    crossing = []
+    for mu in all_muscles:
+        path = mu.getGeometryPath().getCurrentPath(state)
+        if any(path.get(j).getParentFrame().findBaseFrame().getName() == body for j in range(path.getSize())):
+            crossing.append(mu)
+    if muscles is not None:
+        cross_names = {m.getName() for m in crossing}
+        for m in muscles:
+            if m not in cross_names:
+                raise ModelError(f"{model_path}: muscle '{m}' has no path point on body '{body}'")
+        crossing = [m for m in crossing if m.getName() in set(muscles)]
+    mnames = tuple(m.getName() for m in crossing)
+    for m in mnames:
+        if m not in so_forces.labels:
+            raise InputError(f"{so_forces.source}: no force column for muscle '{m}'")
+    mforce = np.stack([so_forces.column(m) for m in mnames])
+
+    att_keys: dict[tuple[int, str], int] = {}
+    pts: list[dict] = []
+    dirs: list[dict] = []
+    a0 = np.zeros((n, 3))
+    w = np.zeros((n, 3))
+    al = np.zeros((n, 3))
+    g = np.zeros((n, 3))
+    grav = _vec3(model.getGravity())
+    h = 1e-3
+
+    def kin(t):
+        set_state(t)
+        T = b.getTransformInGround(state)
+        R = _mat33(T.R())
+        v = b.getVelocityInGround(state)
+        return R, _vec3(T.p()), _vec3(v.get(0)), _vec3(v.get(1))
+
+    for k, t in enumerate(times):
+        _, _, wm, vm = kin(t - h)
+        _, _, wp, vp = kin(t + h)
+        R, p0, w0, _ = kin(t)
+        w[k] = R.T @ w0
+        al[k] = R.T @ ((wp - wm) / (2 * h))
+        a0[k] = R.T @ ((vp - vm) / (2 * h))
+        g[k] = R.T @ grav
+        for mi, mu in enumerate(crossing):
+            path = mu.getGeometryPath().getCurrentPath(state)
+            npnt = path.getSize()
+            frames = [path.get(j).getParentFrame().findBaseFrame().getName() for j in range(npnt)]
+            locg = [_vec3(path.get(j).getLocationInGround(state)) for j in range(npnt)]
+            for j in range(npnt):
+                if frames[j] != body:
+                    continue
+                pull = np.zeros(3)
+                for nb in (j - 1, j + 1):
+                    if 0 <= nb < npnt and frames[nb] != body:
+                        d = locg[nb] - locg[j]
+                        pull += d / np.linalg.norm(d)
+                if not pull.any():
+                    continue
+                key = (mi, path.get(j).getName())
+                a = att_keys.setdefault(key, len(att_keys))
+                if a == len(pts):
+                    pts.append({})
+                    dirs.append({})
+                pts[a][k] = R.T @ (locg[j] - p0)
+                dirs[a][k] = R.T @ pull
+        if progress and (k % 10 == 0 or k == n - 1):
+            progress(f"load history frame {k + 1}/{n}")
+    A = len(att_keys)
+    P = np.full((A, n, 3), np.nan)
+    Dd = np.zeros((A, n, 3))
+    for a in range(A):
+        for k, v in pts[a].items():
+            P[a, k] = v
+            Dd[a, k] = dirs[a][k]
+    keys = sorted(att_keys, key=att_keys.get)
+
+    # Joint reactions from the JRA storage (labels joint_on_body_in_body_f/m/p).
+    jf, jm, jp = [], [], []
+    for jname, side in joints:
+        pre = f"{jname}_on_{body}_in_{body}_"
+        try:
+            jf.append(joint_reactions.columns([pre + c for c in ("fx", "fy", "fz")]))
+            jm.append(joint_reactions.columns([pre + c for c in ("mx", "my", "mz")]))
+            jp.append(joint_reactions.columns([pre + c for c in ("px", "py", "pz")]).mean(axis=0))
+        except InputError:
+            raise InputError(f"{joint_reactions.source}: no reaction of joint '{jname}' on "
+                             f"'{body}' expressed in '{body}' (expected columns {pre}fx...)") from None
+        if len(joint_reactions.time) != n or np.abs(joint_reactions.time - times).max() > 1e-6:
+            raise InputError(f"{joint_reactions.source}: times differ from the SO forces' times")
+
+    total_mass = sum(model.getBodySet().get(i).getMass() for i in range(model.getBodySet().getSize()))
+    inertia = b.getInertia()
+    mom, prod = _vec3(inertia.getMoments()), _vec3(inertia.getProducts())
+    I = np.diag(mom)
+    I[0, 1] = I[1, 0] = prod[0]
+    I[0, 2] = I[2, 0] = prod[1]
+    I[1, 2] = I[2, 1] = prod[2]
+    return LoadHistory(
+        body=body, time=times, mass=float(b.getMass()), mass_center=_vec3(b.getMassCenter()),
+        inertia=I, joint_names=tuple(j for j, _ in joints), joint_force=np.stack(jf),
+        joint_moment=np.stack(jm), joint_point=np.stack(jp), muscle_names=mnames,
+        muscle_force=mforce, attachment_muscle=np.array([k[0] for k in keys], dtype=np.int64),
+        attachment_names=tuple(k[1] for k in keys), attachment_point=P, attachment_direction=Dd,
+        origin_acceleration=a0, angular_velocity=w, angular_acceleration=al, gravity=g,
+        body_weight=float(total_mass * np.linalg.norm(grav)),
+        meta={"model": str(model_path), "coordinates": str(coordinates_path),
+              "joint_sides": {j: s for j, s in joints},
+              "lowpass_hz": lowpass_hz, "total_mass_kg": total_mass})

@@ -1,0 +1,207 @@
+"""OpenSim tool runs (ID, SO, JRA) from Python, with absolute paths and the
+pitfalls of the gait2392 example handled (see MACHINE_NOTES.md).
+
+OpenSim writes ``opensim.log`` into the current directory lazily, and while it
+loads a model the current directory is the model's folder; the shared data is
+read-only, so :func:`redirect_log` sends the log into the run's output folder
+before anything is loaded.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from pathlib import Path
+
+from ..errors import InputError, ModelError
+from .storage import Storage, read_storage
+
+
+def _osim():
+    import opensim  # imported lazily: the FE side never needs it
+    return opensim
+
+
+def redirect_log(log_path: str | Path | None) -> None:
+    """Stop OpenSim writing ``opensim.log`` in the cwd; log to ``log_path`` instead."""
+    osim = _osim()
+    osim.Logger.removeFileSink()
+    if log_path is not None:
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        osim.Logger.addFileSink(str(log_path))
+    osim.Logger.setLevelString("warn")
+
+
+@contextlib.contextmanager
+def _cwd(path: Path):
+    old = os.getcwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(old)
+
+
+def load_model(model_path: str | Path, geometry_dir: str | Path | None = None):
+    """Load an .osim model (geometry folder added to the search path if given)."""
+    osim = _osim()
+    model_path = Path(model_path)
+    if not model_path.is_file():
+        raise InputError(f"{model_path}: model file not found")
+    if geometry_dir is not None:
+        osim.ModelVisualizer.addDirToGeometrySearchPaths(str(geometry_dir))
+    model = osim.Model(str(model_path))
+    model.initSystem()
+    return model
+
+
+def run_inverse_dynamics(model_path, coordinates_path, external_loads_path, t0, t1,
+                         out_dir, *, lowpass_hz: float = 6.0, geometry_dir=None) -> Storage:
+    """OpenSim InverseDynamicsTool, muscles excluded (as the gait2392 setup).
+
+    ``lowpass_hz`` is the cut-off of OpenSim's own IIR low-pass of the
+    coordinates (``Storage::lowpassIIR``); 6 Hz as in the gait2392 setup and as
+    seed 001 filters markers.
+    """
+    osim = _osim()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model = load_model(model_path, geometry_dir)
+    tool = osim.InverseDynamicsTool()
+    tool.setModel(model)
+    tool.setCoordinatesFileName(str(Path(coordinates_path).resolve()))
+    tool.setExternalLoadsFileName(str(Path(external_loads_path).resolve()))
+    tool.setLowpassCutoffFrequency(lowpass_hz)
+    tool.setStartTime(t0)
+    tool.setEndTime(t1)
+    excl = osim.ArrayStr()
+    excl.append("muscles")
+    tool.setExcludedForces(excl)
+    tool.setResultsDir(str(out_dir.resolve()))
+    tool.setOutputGenForceFileName("inverse_dynamics.sto")
+    with _cwd(out_dir):
+        if not tool.run():
+            raise InputError(f"{coordinates_path}: OpenSim inverse dynamics failed")
+    return read_storage(out_dir / "inverse_dynamics.sto")
+
+
+def _analyze_tool(setup_xml, model_path, coordinates_path, external_loads_path,
+                  force_set_files, t0, t1, out_dir, lowpass_hz, name):
+    """An AnalyzeTool from a setup XML (building one from scratch in Python fails
+    with 'states not specified'), with every path made absolute."""
+    osim = _osim()
+    tool = osim.AnalyzeTool(str(setup_xml), False)
+    tool.setName(name)
+    tool.setModelFilename(str(Path(model_path).resolve()))
+    fs = osim.ArrayStr()
+    for f in force_set_files:
+        fs.append(str(Path(f).resolve()))
+    tool.setForceSetFiles(fs)
+    tool.setReplaceForceSet(False)
+    tool.setCoordinatesFileName(str(Path(coordinates_path).resolve()))
+    tool.setExternalLoadsFileName(str(Path(external_loads_path).resolve()))
+    tool.setLowpassCutoffFrequency(lowpass_hz)
+    tool.setStatesFileName("")
+    tool.setInitialTime(t0)
+    tool.setFinalTime(t1)
+    tool.setResultsDir(str(Path(out_dir).resolve()))
+    return tool
+
+
+def _run_from_written_setup(tool, out_dir: Path, name: str, source) -> None:
+    """Write the resolved setup next to the results (it reproduces the run exactly,
+    as OpenSim's own setup files do), load it with its model, and run it."""
+    osim = _osim()
+    setup = out_dir / f"setup_{name}.xml"
+    tool.printToXML(str(setup))
+    with _cwd(out_dir):
+        runner = osim.AnalyzeTool(str(setup), True)
+        ok = runner.run()
+    if not ok:
+        raise InputError(f"{source}: OpenSim {name} failed (setup {setup})")
+
+
+def run_static_optimization(setup_xml, model_path, coordinates_path, external_loads_path,
+                            force_set_files, t0, t1, out_dir, *, lowpass_hz: float = 6.0,
+                            activation_exponent: float = 2.0, progress=None) -> Storage:
+    """OpenSim's StaticOptimization (min sum a^p, p = 2, muscle physiology on).
+
+    Returns the actuator forces (muscles in N, reserve/residual actuators in
+    their own units) per frame.
+    """
+    osim = _osim()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tool = _analyze_tool(setup_xml, model_path, coordinates_path, external_loads_path,
+                         force_set_files, t0, t1, out_dir, lowpass_hz, "so")
+    analyses = tool.getAnalysisSet()
+    so = None
+    for i in range(analyses.getSize()):
+        a = analyses.get(i)
+        if a.getConcreteClassName() == "StaticOptimization":
+            so = osim.StaticOptimization.safeDownCast(a)
+    if so is None:
+        raise InputError(f"{setup_xml}: no StaticOptimization analysis in the setup file")
+    so.setStartTime(t0)
+    so.setEndTime(t1)
+    so.setStepInterval(1)
+    so.setActivationExponent(activation_exponent)
+    so.setUseModelForceSet(True)
+    start = time.perf_counter()
+    _run_from_written_setup(tool, out_dir, "static_optimization", coordinates_path)
+    if progress:
+        progress(f"static optimisation {time.perf_counter() - start:.1f} s")
+    return read_storage(out_dir / "so_StaticOptimization_force.sto")
+
+
+def run_joint_reaction(setup_xml, model_path, coordinates_path, external_loads_path,
+                       force_set_files, forces_file, joints, t0, t1, out_dir, *,
+                       lowpass_hz: float = 6.0) -> Storage:
+    """OpenSim JointReaction analysis for ``joints``: a list of
+    (joint name, 'child'|'parent' body on which, frame expressed in).
+
+    OpenSim reports the force and moment that the *other* body of the joint
+    applies, through the joint, on the named body, at the joint frame origin on
+    that body, expressed in the named frame; muscle forces are not included.
+    """
+    osim = _osim()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tool = _analyze_tool(setup_xml, model_path, coordinates_path, external_loads_path,
+                         force_set_files, t0, t1, out_dir, lowpass_hz, "jr")
+    analyses = tool.getAnalysisSet()
+    jr = None
+    for i in range(analyses.getSize()):
+        a = analyses.get(i)
+        if a.getConcreteClassName() == "JointReaction":
+            jr = osim.JointReaction.safeDownCast(a)
+        else:
+            a.setOn(False)
+    if jr is None:
+        raise InputError(f"{setup_xml}: no JointReaction analysis in the setup file")
+    names, on, frames = osim.ArrayStr(), osim.ArrayStr(), osim.ArrayStr()
+    for j, body, frame in joints:
+        names.append(j)
+        on.append(body)
+        frames.append(frame)
+    jr.setJointNames(names)
+    jr.setOnBody(on)
+    jr.setInFrame(frames)
+    jr.setForcesFileName(str(Path(forces_file).resolve()))
+    jr.setStartTime(t0)
+    jr.setEndTime(t1)
+    jr.setStepInterval(1)
+    _run_from_written_setup(tool, out_dir, "joint_reaction", forces_file)
+    return read_storage(out_dir / "jr_JointReaction_ReactionLoads.sto")
+
+
+def check_names(model, *, bodies=(), muscles=(), joints=(), source="model") -> None:
+    """Raise ModelError naming the first body/muscle/joint the model lacks."""
+    for kind, names, getter in (("body", bodies, model.getBodySet()),
+                                ("muscle", muscles, model.getMuscles()),
+                                ("joint", joints, model.getJointSet())):
+        have = {getter.get(i).getName() for i in range(getter.getSize())}
+        for n in names:
+            if n not in have:
+                raise ModelError(f"{source}: {kind} '{n}' is not in the model "
+                                 f"({len(have)} {kind}s, e.g. {', '.join(sorted(have)[:5])})")
