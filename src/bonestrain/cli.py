@@ -17,14 +17,16 @@ def main(argv=None) -> int:
     d.add_argument("--t-end", type=float, default=None, help="end time, s (default: next right heel strike)")
     d.add_argument("--solver", default=None, choices=["pardiso", "cholmod", "superlu"])
     d.add_argument("--muscles", default=None, help="comma-separated muscles (default: all on tibia_r)")
+    d.add_argument("--surface", default=None, help="bone surface file (.mat/.stl, mm) instead of the LHDL tibia")
     d.add_argument("--no-report", action="store_true")
     d.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     try:
         if args.command == "demo":
             from .pipeline import DemoConfig, run_demo
+            extra = {"surface_file": args.surface} if args.surface else {}
             cfg = DemoConfig(mesh_size_m=args.mesh_size * 1e-3, t_start=args.t_start, t_end=args.t_end,
-                             solver=args.solver,
+                             solver=args.solver, **extra,
                              muscles=tuple(m.strip() for m in args.muscles.split(",")) if args.muscles else None)
             out = run_demo(args.out, cfg, quiet=args.quiet, make_report=not args.no_report)
             print(out)

@@ -30,7 +30,7 @@ from .fe.materials import isotropic_D
 from .fe.static import StaticModel, resultant
 from .io.vtk import read_vtp_ascii, write_vtu
 from .materials import MaterialField, homogeneous
-from .mesh.surface import read_matlab_triangulation
+from .mesh.surface import read_surface
 from .mesh.tetra import TetMesh, mesh_surface
 from .msk import opensim_run as osr
 from .msk.events import gait_cycle
@@ -59,7 +59,7 @@ class DemoConfig:
     muscles: tuple[str, ...] | None = None  # None: every muscle with a force on tibia_r
     solver: str | None = None  # None: best available (PARDISO, CHOLMOD, SuperLU)
     section_levels: tuple[float, ...] = (0.1, 0.2, 0.3, 0.37, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
-    surface_file: str = "bones-lhdl-ct/tibia_no_fib_r.mat"
+    surface_file: str = "bones-lhdl-ct/tibia_no_fib_r.mat"  # registry name or a path (mm)
     body: str = "tibia_r"
 
 
@@ -139,9 +139,15 @@ def model_geometry(model_path: Path, body: str, geometry_dir: Path):
     return pts * np.array([sf.get(0), sf.get(1), sf.get(2)]), tris, g.get_mesh_file()
 
 
+def surface_path(cfg: DemoConfig) -> Path:
+    """A registry name resolves through the data registry; anything else is a path."""
+    from .data import registry
+    return fetch(cfg.surface_file) if cfg.surface_file in registry() else Path(cfg.surface_file)
+
+
 def fe_model_stage(cfg: DemoConfig, progress: Progress) -> tuple[TetMesh, MaterialField, object]:
-    path = fetch(cfg.surface_file)
-    surf = read_matlab_triangulation(path, units="mm")
+    path = surface_path(cfg)
+    surf = read_surface(path, units="mm")
     progress(f"{path.name}: {len(surf.faces)} triangles, {surf.volume() * 1e6:.0f} cm3; meshing "
              f"(target edge {cfg.mesh_size_m * 1e3:.1f} mm)")
     mesh = mesh_surface(surf, size=cfg.mesh_size_m, name=str(path))
@@ -435,7 +441,7 @@ def _manifest(cfg, msk_info, timings, eq, reg, lm, sol, tables) -> dict:
         p = Path(v)
         if p.is_file():
             inputs[k] = {"path": str(p), "sha256": sha256(p)}
-    surf = fetch(cfg.surface_file)
+    surf = surface_path(cfg)
     inputs["surface"] = {"path": str(surf), "sha256": sha256(surf)}
     return {
         "bonestrain_version": __version__, "python": platform.python_version(),

@@ -88,33 +88,45 @@ def figure_ankle(path: Path, lh, ankle, events) -> Path:
     return path
 
 
-def figure_strain_map(path: Path, mesh, field, sites, lm) -> Path:
-    """3D surface map of max principal strain at the AM peak frame (two views)."""
+def figure_strain_map(path: Path, mesh, field, sites, lm=None) -> Path:
+    """Surface map of max principal strain at the AM peak frame, seen from the
+    anterior, medial and posterior sides: front-facing surface triangles drawn
+    back to front (painter's algorithm), body frame y up."""
     plt = _plt()
     from matplotlib import cm, colors
+    from matplotlib.collections import PolyCollection
     f = mesh.surface_faces
+    p = mesh.points
     val = field["e_max_principal"][f].mean(axis=1)
-    vmax = np.percentile(val, 99)
-    norm = colors.Normalize(vmin=0, vmax=vmax)
-    fig = plt.figure(figsize=(10, 7))
-    for k, (elev, azim, title) in enumerate(((5, -90, "anterior"), (5, 180, "medial"))):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        p = mesh.points
-        # body frame: y up; plot (x, z, y) so that the bone stands upright
-        poly = ax.plot_trisurf(p[:, 0], p[:, 2], p[:, 1], triangles=f, linewidth=0, antialiased=False)
-        poly.set_facecolors(cm.viridis(norm(val)))
+    norm = colors.Normalize(vmin=0, vmax=np.percentile(val, 99))
+    tri = p[f]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    # directions towards the viewer; the viewer's right is (-cam) x up
+    views = (("anterior", np.array([1.0, 0, 0])), ("medial", np.array([0, 0, -1.0])),
+             ("posterior", np.array([-1.0, 0, 0])))
+    fig, axes = plt.subplots(1, 3, figsize=(9, 8))
+    for ax, (title, cam) in zip(axes, views):
+        right = np.cross(-cam, [0.0, 1.0, 0.0])
+        front = nrm @ cam > 0
+        order = np.argsort(tri[front].mean(axis=1) @ cam)  # far first
+        t2 = tri[front][order]
+        xy = np.stack([t2 @ right, t2[..., 1]], axis=-1)
+        pc = PolyCollection(xy, facecolors=cm.viridis(norm(val[front][order])), edgecolors="face", linewidths=0.2)
+        ax.add_collection(pc)
         for s, nd in sites.items():
             q = p[nd].mean(axis=0)
-            ax.scatter([q[0]], [q[2]], [q[1]], color=SITE_COLOURS.get(s), s=30)
-            ax.text(q[0], q[2], q[1], f" {s}", fontsize=8)
-        ax.view_init(elev=elev, azim=azim)
-        ax.set_box_aspect((np.ptp(p[:, 0]), np.ptp(p[:, 2]), np.ptp(p[:, 1])))
+            if (q - p.mean(axis=0)) @ cam > -0.002:
+                ax.plot(q @ right, q[1], "o", color=SITE_COLOURS.get(s), ms=6, mec="w", label=s)
+        ax.set_xlim((p @ right).min() - 0.005, (p @ right).max() + 0.005)
+        ax.set_ylim(p[:, 1].min() - 0.005, p[:, 1].max() + 0.005)
+        ax.set_aspect("equal")
         ax.set_axis_off()
         ax.set_title(f"{title} view")
-    m = cm.ScalarMappable(norm=norm, cmap="viridis")
-    fig.colorbar(m, ax=fig.axes, shrink=0.6, label="max principal strain (µε)")
+        ax.legend(loc="lower center", fontsize=7, ncol=3, frameon=False)
+    fig.colorbar(cm.ScalarMappable(norm=norm, cmap="viridis"), ax=axes, shrink=0.7,
+                 label="max principal strain (µε)")
     fig.suptitle(f"t = {field['time']:.3f} s (AM peak)")
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 

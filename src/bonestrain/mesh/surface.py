@@ -101,6 +101,29 @@ def read_matlab_triangulation(path: str | Path, *, units: str = "mm") -> Triangl
     return TriangleSurface(points * factor, faces, "m", str(path))
 
 
+def read_surface(path: str | Path, *, units: str = "mm") -> TriangleSurface:
+    """Read a bone surface: MATLAB triangulation (.mat) or any triangle format
+    meshio reads (.stl, .ply, .obj, .off, .vtk...). Coordinates in ``units``."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: surface file not found")
+    if path.suffix.lower() == ".mat":
+        return read_matlab_triangulation(path, units=units)
+    import meshio
+    try:
+        m = meshio.read(path)
+    except Exception as exc:  # meshio raises several types for unreadable files
+        raise InputError(f"{path}: cannot read surface ({exc})") from None
+    tris = [c.data for c in m.cells if c.type == "triangle"]
+    if not tris:
+        raise InputError(f"{path}: no triangles (cell types: {', '.join(c.type for c in m.cells)})")
+    factor = {"mm": 1e-3, "m": 1.0, "cm": 1e-2}[units]
+    pts, faces = np.asarray(m.points, float), np.vstack(tris).astype(np.int64)
+    # STL stores each triangle's vertices separately: merge coincident points
+    key, inv = np.unique(np.round(pts, 9), axis=0, return_inverse=True)
+    return TriangleSurface(key * factor, inv.ravel()[faces], "m", str(path))
+
+
 def check_watertight(surface: TriangleSurface, *, name: str | None = None) -> None:
     """Raise GeometryError unless the surface is closed, manifold and consistently
     oriented with outward normals. The message names the file and what fails."""

@@ -1,0 +1,209 @@
+"""FE engine: patch tests, analytic tube, superposition, equilibrium, singularity."""
+import numpy as np
+import pytest
+
+from bonestrain.errors import SingularModelError
+from bonestrain.fe.assembly import element_strains, element_volumes, mass_matrix, stiffness_matrix
+from bonestrain.fe.couplings import rbe3_distribution, rbe3_load_matrix
+from bonestrain.fe.materials import isotropic_D, orthotropic_D, strain_rotation
+from bonestrain.fe.recovery import principal, strain_measures
+from bonestrain.fe.static import StaticModel, resultant, rigid_body_modes
+from bonestrain.mesh.primitives import box_mesh, tube_mesh
+
+E, NU = 17e9, 0.3
+
+
+def _hex_block(n=3, L=1.0):
+    g = np.linspace(0, L, n + 1)
+    X, Y, Z = np.meshgrid(g, g, g, indexing="ij")
+    pts = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    idx = np.arange(len(pts)).reshape(n + 1, n + 1, n + 1)
+    cells = []
+    for i in range(n):
+        for j in range(n):
+            for k in range(n):
+                c = [idx[i, j, k], idx[i + 1, j, k], idx[i + 1, j + 1, k], idx[i, j + 1, k],
+                     idx[i, j, k + 1], idx[i + 1, j, k + 1], idx[i + 1, j + 1, k + 1], idx[i, j + 1, k + 1]]
+                cells.append(c)
+    rng = np.random.default_rng(3)
+    interior = np.all((pts > 1e-9) & (pts < L - 1e-9), axis=1)
+    pts[interior] += rng.uniform(-0.08, 0.08, (interior.sum(), 3)) * L / n  # distorted elements
+    return pts, np.array(cells)
+
+
+@pytest.fixture(scope="module", params=["tet4", "tet10", "hex8"])
+def patch_mesh(request):
+    if request.param == "hex8":
+        return _hex_block()
+    m = box_mesh(1.0, 1.0, 1.0, 0.3, order=1 if request.param == "tet4" else 2)
+    return m.points, m.cells
+
+
+def test_patch_uniform_strain_reproduced(patch_mesh):
+    """Displacement patch test: prescribe a linear field on the boundary, solve,
+    recover it exactly inside (every element, every strain component)."""
+    pts, cells = patch_mesh
+    eps0 = np.array([1e-3, -4e-4, 2e-4, 3e-4, -5e-4, 6e-4])  # xx yy zz yz xz xy (engineering)
+    G = np.array([[eps0[0], eps0[5] / 2, eps0[4] / 2],
+                  [eps0[5] / 2, eps0[1], eps0[3] / 2],
+                  [eps0[4] / 2, eps0[3] / 2, eps0[2]]])
+    u_exact = pts @ G.T
+    K = stiffness_matrix(pts, cells, isotropic_D(np.full(len(cells), E), NU))
+    on_boundary = np.any((pts < 1e-9) | (pts > 1 - 1e-9), axis=1)
+    fixed = (3 * np.flatnonzero(on_boundary)[:, None] + np.arange(3)).ravel()
+    free = np.setdiff1d(np.arange(3 * len(pts)), fixed)
+    u = u_exact.ravel().copy()
+    rhs = -K[free][:, fixed] @ u[fixed]
+    import scipy.sparse.linalg as spla
+    u[free] = spla.spsolve(K[free][:, free].tocsc(), rhs)
+    assert np.abs(u - u_exact.ravel()).max() < 1e-10
+    eps = element_strains(pts, cells, u)
+    assert np.abs(eps - eps0).max() < 1e-10
+    # and the interior nodes are in equilibrium: K u has zero force there
+    assert np.abs((K @ u)[free]).max() < 1e-6 * np.abs(K @ u).max()
+
+
+def test_volume_and_mass_exact(patch_mesh):
+    pts, cells = patch_mesh
+    assert element_volumes(pts, cells).sum() == pytest.approx(1.0, rel=1e-12)
+    M = mass_matrix(pts, cells, 1900.0)
+    R = rigid_body_modes(pts)
+    # translational mass = rho * V in each direction
+    assert R[:, 0] @ (M @ R[:, 0]) == pytest.approx(1900.0, rel=1e-12)
+
+
+def test_rigid_body_modes_are_stress_free():
+    m = box_mesh(1.0, 0.5, 0.3, 0.15, order=2)
+    K = stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU))
+    R = rigid_body_modes(m.points)
+    assert np.abs(K @ R).max() < 1e-6 * abs(K).max()
+
+
+def test_orthotropic_isotropic_limit_and_rotation():
+    D_iso = isotropic_D([E], NU)[0]
+    G = E / (2 * (1 + NU))
+    D_orth = orthotropic_D(E, E, E, G, G, G, NU, NU, NU)[0]
+    assert np.allclose(D_orth, D_iso, rtol=1e-10, atol=1e-3)
+    # a rotated isotropic material is the same material
+    th = 0.7
+    R = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    assert np.allclose(orthotropic_D(E, E, E, G, G, G, NU, NU, NU, rotation=R[None])[0], D_iso,
+                       rtol=1e-10, atol=1e-3)
+    # strain rotation agrees with the tensor rule eps_g = R eps_l R^T
+    e = np.array([1., 2, 3, 4, 5, 6]) * 1e-4
+    from bonestrain.fe.recovery import voigt_to_tensor
+    Eg = R @ voigt_to_tensor(e) @ R.T
+    eg = strain_rotation(R[None])[0] @ e
+    assert np.allclose(voigt_to_tensor(eg), Eg, atol=1e-15)
+
+
+def test_principal_strains():
+    e = np.array([1e-3, 2e-4, -5e-4, 0, 0, 0])
+    assert np.allclose(principal(e), [1e-3, 2e-4, -5e-4])
+    m = strain_measures(np.array([0, 0, 0, 0, 0, 2e-3]))  # pure shear gamma_xy
+    assert m["e_max_principal"] == pytest.approx(1e-3) and m["gamma_max"] == pytest.approx(2e-3)
+
+
+# --- hollow tube against beam theory -----------------------------------------
+RO, RI, L = 0.015, 0.010, 0.2
+
+
+@pytest.fixture(scope="module")
+def tube():
+    m = tube_mesh(RO, RI, L, 0.003, order=2)
+    K = stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU))
+    z = m.points[:, 2]
+    base, tip = np.flatnonzero(z < 1e-9), np.flatnonzero(z > L - 1e-9)
+    sm = StaticModel.build(K, m.points, (3 * base[:, None] + np.arange(3)).ravel())
+    F = rbe3_load_matrix(m.points, tip, [0, 0, L])
+    P, T = 1000.0, 100.0
+    loads = np.column_stack([F[:, 0] * P, F[:, 2] * P, F[:, 5] * T])  # shear x, axial z, torque z
+    return m, K, sm, loads, sol_cache(sm, loads), base, tip, P, T
+
+
+def sol_cache(sm, loads):
+    return sm.solve(loads)
+
+
+def _section_fit(m, eps, z0, width=0.01):
+    cent = m.points[m.cells[:, :4]].mean(axis=1)
+    sel = np.abs(cent[:, 2] - z0) < width
+    return cent[sel], eps[sel]
+
+
+def test_tube_axial_bending_torsion_vs_beam_theory(tube):
+    m, K, sm, loads, sol, base, tip, P, T = tube
+    A = np.pi * (RO ** 2 - RI ** 2)
+    I = np.pi / 4 * (RO ** 4 - RI ** 4)
+    J = 2 * I
+    G = E / (2 * (1 + NU))
+    eps = element_strains(m.points, m.cells, sol.U)
+    c, e = _section_fit(m, eps, L / 2)
+    # axial: eps_zz = N / (E A)
+    assert e[:, 2, 1].mean() == pytest.approx(P / (E * A), rel=0.01)
+    # bending: eps_zz = -M x / (E I), M = P (L - z); least-squares slope in x
+    Xd = np.column_stack([np.ones(len(c)), c[:, 0], c[:, 1], c[:, 2] - L / 2])
+    coef = np.linalg.lstsq(Xd, e[:, 2, 0], rcond=None)[0]
+    assert -coef[1] == pytest.approx(P * (L / 2) / (E * I), rel=0.01)
+    # torsion: twist rate between 0.3 L and 0.7 L equals T / (G J)
+    def twist(z0):
+        nodes = np.flatnonzero(np.abs(m.points[:, 2] - z0) < 1e-3)
+        r = m.points[nodes, :2]
+        u = sol.U[3 * nodes[:, None] + np.arange(2), 2]
+        return np.mean((r[:, 0] * u[:, 1] - r[:, 1] * u[:, 0]) / (r ** 2).sum(1))
+    nodes_a = np.abs(m.points[:, 2] - 0.3 * L) < 1e-3
+    assert nodes_a.sum() > 10
+    rate = (twist(0.7 * L) - twist(0.3 * L)) / (0.4 * L)
+    assert rate == pytest.approx(T / (G * J), rel=0.01)
+
+
+def test_superposition_equals_direct_solve(tube):
+    m, K, sm, loads, sol, *_ = tube
+    c = np.random.default_rng(0).normal(size=loads.shape[1])
+    direct = sm.solve(loads @ c)
+    assert np.allclose(sol.U @ c, direct.U, rtol=1e-9, atol=1e-14)
+
+
+def test_reactions_balance_applied_loads(tube):
+    m, K, sm, loads, sol, base, tip, P, T = tube
+    Ra = resultant(m.points, loads)
+    Rr = resultant(m.points, sol.reactions)
+    scale = np.abs(Ra).max()
+    assert np.abs(Ra + Rr).max() < 1e-8 * scale
+
+
+def test_rbe3_resultant_exact_and_no_stiffness():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(9, 3)) * 0.01
+    p = np.array([0.02, -0.01, 0.05])
+    T = rbe3_distribution(x, p)
+    w = rng.normal(size=6)
+    f = T @ w
+    R = resultant(x, f.ravel(), about=p)
+    assert np.allclose(R, w, atol=1e-12)
+    # RBE3 only produces loads: the stiffness of the model is untouched (load
+    # matrix maps wrenches to forces, nothing is added to K).
+    F = rbe3_load_matrix(x, np.arange(9), p)
+    assert F.shape == (27, 6)
+
+
+def test_unconstrained_model_names_free_modes():
+    m = box_mesh(1.0, 0.5, 0.3, 0.2)
+    K = stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU))
+    with pytest.raises(SingularModelError, match="all six"):
+        StaticModel.build(K, m.points, [])
+    # fixing one node's x, y, z leaves the three rotations free
+    with pytest.raises(SingularModelError, match="3 rigid-body mode"):
+        StaticModel.build(K, m.points, [0, 1, 2])
+    # fixing z on a whole face leaves x, y translations and rotation about z free
+    face = np.flatnonzero(m.points[:, 2] < 1e-9)
+    with pytest.raises(SingularModelError, match="translation x") as exc:
+        StaticModel.build(K, m.points, 3 * face + 2)
+    assert "rotation about z" in str(exc.value)
+
+
+def test_inverted_element_is_an_error():
+    from bonestrain.errors import GeometryError
+    pts = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    with pytest.raises(GeometryError, match="inverted"):
+        stiffness_matrix(pts, np.array([[0, 2, 1, 3]]), isotropic_D([E], NU))

@@ -1,0 +1,103 @@
+"""OpenSim stage: ID against OpenSim's reference, the tibia load history."""
+import numpy as np
+import pytest
+
+from bonestrain.errors import ModelError
+from bonestrain.msk import opensim_run as osr
+from bonestrain.msk.events import gait_cycle
+from bonestrain.msk.loads import LoadHistory, extract_load_history
+from bonestrain.msk.storage import read_storage
+
+G = "opensim-gait2392/"
+
+
+def test_inverse_dynamics_matches_opensim_reference(data_root, tmp_path):
+    """Same IK input, model and setup: our ID run reproduces OpenSim's own
+    reference output. Measured: knee, ankle and subtalar moments of both legs
+    within 0.1% (RMS over 0.55-1.55 s relative to the peak), hips within 1.4%;
+    the lumbar and pelvis moments differ by up to 5.6% (the reference run began
+    at 0.4 s from another IK file; errors accumulate up the chain), which is
+    why the tolerance is per group. The tibia's joints are the ones that matter.
+    """
+    d = data_root / G
+    idr = osr.run_inverse_dynamics(d / "OutputReference/subject01_simbody.osim", d / "subject01_walk1_ik.mot",
+                                   d / "subject01_walk1_grf.xml", 0.5, 1.6, tmp_path, lowpass_hz=6.0)
+    ref = read_storage(d / "OutputReference/ResultsInverseDynamics/InverseDynamicsOutput.sto")
+    inner = (idr.time > 0.55) & (idr.time < 1.55)
+    err = {}
+    for lab in ref.labels:
+        a = idr.column(lab)[inner]
+        b = np.interp(idr.time[inner], ref.time, ref.column(lab))
+        err[lab] = np.sqrt(np.mean((a - b) ** 2)) / np.abs(ref.column(lab)).max()
+    for side in "rl":
+        for j in ("knee_angle", "ankle_angle", "subtalar_angle"):
+            assert err[f"{j}_{side}_moment"] < 0.002, (j, side, err[f"{j}_{side}_moment"])
+        for j in ("hip_flexion", "hip_adduction", "hip_rotation"):
+            assert err[f"{j}_{side}_moment"] < 0.015, (j, side, err[f"{j}_{side}_moment"])
+    assert max(err.values()) < 0.06, max(err.items(), key=lambda kv: kv[1])
+
+
+def test_gait_cycle_from_grf(data_root):
+    grf = read_storage(data_root / G / "subject01_walk1_grf.mot")
+    hs, to, hs2 = gait_cycle(grf.time, grf.column("ground_force_vy"))
+    assert 0.6 < hs < 0.63 and 1.39 < to < 1.42 and 1.84 < hs2 < 1.86
+    assert 0.55 < (to - hs) / (hs2 - hs) < 0.7  # stance ~60% of the cycle
+
+
+@pytest.fixture(scope="module")
+def short_load_history(data_root, tmp_path_factory):
+    d = data_root / G
+    work = tmp_path_factory.mktemp("msk")
+    args = (d / "subject01_simbody_adjusted.osim", d / "subject01_walk1_ik.mot", d / "subject01_walk1_grf.xml",
+            [d / "gait2392_SO_Residual_Actuators.xml"])
+    so = osr.run_static_optimization(d / "setup_static_optimization.xml", *args, 1.0, 1.1, work / "so")
+    jr = osr.run_joint_reaction(d / "setup_JointReaction.xml", *args, work / "so/so_StaticOptimization_force.sto",
+                                [("knee_r", "child", "tibia_r"), ("ankle_r", "parent", "tibia_r")],
+                                1.0, 1.1, work / "jr")
+    return extract_load_history(args[0], args[1], so, jr), so, jr
+
+
+def test_tibia_free_body_balances(short_load_history):
+    """Joint reactions + muscle forces + gravity - m a = 0 on tibia_r: an
+    independent check of frames, signs, attachment points and kinematics."""
+    lh, *_ = short_load_history
+    res = lh.free_body_residual()
+    assert np.linalg.norm(res[:, :3], axis=1).max() < 0.02 * lh.body_weight  # issue 4: < 2% BW
+    assert np.linalg.norm(res[:, :3], axis=1).max() < 0.05  # in fact exact to O(1e-3) N
+    assert np.abs(res[:, 3:]).max() < 0.05
+
+
+def test_load_history_conventions(short_load_history):
+    lh, so, jr = short_load_history
+    assert lh.joint_names == ("knee_r", "ankle_r")
+    assert np.allclose(lh.joint_point[0], 0) and lh.joint_point[1][1] == pytest.approx(-0.425065, abs=1e-6)
+    # mid stance: the femur pushes the tibia down (-y), the talus pushes it up (+y)
+    assert (lh.joint_force[0][:, 1] < 0).all() and (lh.joint_force[1][:, 1] > 0).all()
+    assert lh.mass == pytest.approx(3.581, abs=1e-3)
+    assert "soleus_r" in lh.muscle_names and "tib_ant_r" in lh.muscle_names
+    # gravity in the body frame has the magnitude of g
+    assert np.allclose(np.linalg.norm(lh.gravity, axis=1), 9.80665)
+
+
+def test_load_history_round_trip(short_load_history, tmp_path):
+    lh, *_ = short_load_history
+    lh.save(tmp_path)
+    back = LoadHistory.load(tmp_path / "load_history.npz")
+    for k, v in lh.__dict__.items():
+        if isinstance(v, np.ndarray):
+            assert np.array_equal(v, getattr(back, k), equal_nan=True), k
+        else:
+            assert v == getattr(back, k), k
+    header = (tmp_path / "load_history.csv").read_text().splitlines()[1].split(",")
+    assert "knee_r_on_tibia_r_fx" in header and "soleus_r_force" in header
+
+
+def test_unknown_muscle_is_an_error(data_root, short_load_history):
+    lh, so, jr = short_load_history
+    d = data_root / G
+    with pytest.raises(ModelError, match="muscle 'soleus_x' is not in the model"):
+        extract_load_history(d / "subject01_simbody_adjusted.osim", d / "subject01_walk1_ik.mot", so, jr,
+                             muscles=["soleus_r", "soleus_x"])
+    with pytest.raises(ModelError, match="no path point on body 'tibia_r'"):
+        extract_load_history(d / "subject01_simbody_adjusted.osim", d / "subject01_walk1_ik.mot", so, jr,
+                             muscles=["glut_max1_r"])
