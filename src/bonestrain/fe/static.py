@@ -34,10 +34,12 @@ def rigid_body_modes(points: np.ndarray) -> np.ndarray:
     return R
 
 
-def check_constrained(points: np.ndarray, fixed_dofs: np.ndarray, *, tol: float = 1e-8) -> None:
+def check_constrained(points: np.ndarray, fixed_dofs: np.ndarray, *, tol: float = 1e-8,
+                      modes: np.ndarray | None = None) -> None:
     """Raise SingularModelError naming the rigid-body modes that the fixed DOFs
-    leave free (the supports must remove all six)."""
-    R = rigid_body_modes(points)
+    leave free (the supports must remove all six). ``modes`` gives the rigid-body
+    modes directly when the unknowns are not plain node DOFs (RBE2 masters)."""
+    R = rigid_body_modes(points) if modes is None else modes
     scale = np.abs(R).max(axis=0)
     Rc = R[fixed_dofs] / scale
     if len(fixed_dofs) == 0:
@@ -72,14 +74,15 @@ class StaticModel:
     factor: Factorization
 
     @classmethod
-    def build(cls, K: sp.csr_matrix, points: np.ndarray, fixed_dofs, backend=None) -> "StaticModel":
+    def build(cls, K: sp.csr_matrix, points: np.ndarray, fixed_dofs, backend=None,
+              rigid_modes: np.ndarray | None = None) -> "StaticModel":
         fixed = np.unique(np.asarray(fixed_dofs, dtype=np.int64))
-        check_constrained(points, fixed)
+        check_constrained(points, fixed, modes=rigid_modes)
         diag = K.diagonal()
         orphan = np.flatnonzero(diag <= 0)
         if len(orphan):
-            raise SingularModelError(f"{len(orphan)} DOFs have no stiffness (node "
-                                     f"{orphan[0] // 3} belongs to no element)")
+            raise SingularModelError(f"{len(orphan)} DOFs have no stiffness (DOF {orphan[0]}, "
+                                     f"node {orphan[0] // 3}, belongs to no element)")
         free = np.setdiff1d(np.arange(K.shape[0]), fixed)
         Kff = K[free][:, free]
         return cls(K, fixed, free, factorize(Kff, backend))

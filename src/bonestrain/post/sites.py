@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..fe.assembly import centroid_B, element_dofs, element_volumes
-from ..fe.recovery import nodal_average_operator, strain_measures
+from ..fe.recovery import strain_measures
 from ..mesh.tetra import TetMesh
 
 # angle from anterior towards medial, degrees (001 Figure 9 layout)
@@ -103,19 +103,12 @@ def site_operator(mesh: TetMesh, site_nodes: dict) -> SiteOperator:
     cells = mesh.cells[elems]
     B = centroid_B(mesh.points, cells)
     vol = element_volumes(mesh.points, cells)
-    # local averaging operator over the touching elements only
-    local = {int(n): i for i, n in enumerate(nodes)}
+    # volume-weighted averaging over the touching elements: entry (i, e) is the
+    # volume of element e when site node i is one of its corners
     import scipy.sparse as sp
-    rows, cols, vals = [], [], []
-    for e, cell in enumerate(cells[:, :4]):
-        for nd in cell:
-            i = local.get(int(nd))
-            if i is not None:
-                rows.append(i)
-                cols.append(e)
-                vals.append(vol[e])
-    A = sp.csr_matrix((vals, (rows, cols)), shape=(len(nodes), len(elems)))
-    A = sp.diags(1.0 / np.asarray(A.sum(axis=1)).ravel()) @ A
+    hit = cells[:, :4][None, :, :] == nodes[:, None, None]  # (nodes, elems, 4)
+    W = hit.any(axis=2) * vol[None, :]
+    A = sp.csr_matrix(W / W.sum(axis=1, keepdims=True))
     return SiteOperator(site_nodes, nodes, elems, B, A, element_dofs(cells))
 
 
