@@ -90,6 +90,10 @@ def mesh_surface(surface: TriangleSurface, *, size: float = 2.5e-3, order: int =
         gmsh.option.setNumber("Mesh.Optimize", 1)
         gmsh.model.mesh.generate(3)
         if order == 2:
+            # straight-sided tet10 (mid-edge nodes at edge midpoints): snapping
+            # them onto the re-parametrised bone surface inverts elements on
+            # coarse meshes, and the surface is only piecewise flat anyway
+            gmsh.option.setNumber("Mesh.SecondOrderLinear", 1)
             gmsh.model.mesh.setOrder(2)
         node_tags, coords, _ = gmsh.model.mesh.getNodes()
         etype = 4 if order == 1 else 11
