@@ -207,3 +207,16 @@ def test_inverted_element_is_an_error():
     pts = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
     with pytest.raises(GeometryError, match="inverted"):
         stiffness_matrix(pts, np.array([[0, 2, 1, 3]]), isotropic_D([E], NU))
+
+
+@pytest.mark.parametrize("backend", ["superlu", "amg"])
+def test_other_solver_backends_agree_with_pardiso(tube, backend):
+    m, K, sm, loads, sol, base, tip, P, T = tube
+    fixed = (3 * base[:, None] + np.arange(3)).ravel()
+    if backend == "superlu":
+        with pytest.warns(RuntimeWarning, match="SuperLU"):
+            other = StaticModel.build(K, m.points, fixed, backend=backend)
+    else:
+        other = StaticModel.build(K, m.points, fixed, backend=backend)
+    U = other.solve(loads).U
+    assert np.abs(U - sol.U).max() < 1e-6 * np.abs(sol.U).max()

@@ -55,17 +55,26 @@ def element_dofs(cells: np.ndarray) -> np.ndarray:
 
 
 def _scatter(cells, blocks_iter, n_dof) -> sp.csr_matrix:
-    rows, cols, vals = [], [], []
+    """Sum element matrices into a CSR matrix through 3x3 node blocks: the
+    duplicate summation sorts node pairs (n_nodes_per_element^2 per element)
+    instead of scalar entries (9x fewer keys), then one BSR -> CSR conversion."""
+    n = n_dof // 3
+    keys, data = [], []
     for sl, Ke in blocks_iter:
-        dofs = element_dofs(cells[sl])
-        k = dofs.shape[1]
-        rows.append(np.repeat(dofs, k, axis=1).ravel())
-        cols.append(np.tile(dofs, (1, k)).ravel())
-        vals.append(Ke.ravel())
-    A = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(n_dof, n_dof)).tocsr()
-    A.sum_duplicates()
-    return A
+        c = cells[sl].astype(np.int64)
+        k = c.shape[1]
+        keys.append((c[:, :, None] * n + c[:, None, :]).ravel())
+        data.append(Ke.reshape(len(c), k, 3, k, 3).transpose(0, 1, 3, 2, 4).reshape(-1, 3, 3))
+    keys = np.concatenate(keys)
+    data = np.concatenate(data)
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    start = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    summed = np.add.reduceat(data[order], start, axis=0)
+    ukeys = keys[start]
+    rows, cols = ukeys // n, ukeys % n
+    indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))]
+    return sp.bsr_matrix((summed, cols, indptr), shape=(n_dof, n_dof)).tocsr()
 
 
 def _chunks(m):
@@ -86,8 +95,12 @@ def stiffness_matrix(points: np.ndarray, cells: np.ndarray, D: np.ndarray) -> sp
             dNdx, det = shape_gradients(points, cells[sl], el, el.quad_points)
             B = strain_displacement(dNdx)  # (m, q, 6, 3n)
             wdet = det * el.quad_weights
-            DB = np.einsum("eij,eqjk->eqik", D[sl], B)
-            yield sl, np.einsum("eq,eqji,eqjk->eik", wdet, B, DB)
+            Ke = np.zeros((B.shape[0], B.shape[3], B.shape[3]))
+            for q in range(B.shape[1]):  # quadrature points (1 for tet4, 4 for tet10)
+                Bq = B[:, q]
+                DB = np.matmul(D[sl], Bq)
+                Ke += wdet[:, q, None, None] * np.matmul(Bq.transpose(0, 2, 1), DB)
+            yield sl, Ke
 
     return _scatter(cells, blocks(), 3 * len(points))
 

@@ -92,3 +92,55 @@ def factorize(K: sp.spmatrix, backend: str | None = None) -> Factorization:
             raise SingularModelError(f"SuperLU: stiffness matrix is singular ({exc})") from None
         return Factorization("superlu", K.shape[0], time.perf_counter() - t, f)
     raise ValueError(f"unknown solver backend '{backend}' (have {', '.join(available_backends())})")
+
+
+@dataclass
+class AMGSolver:
+    """Conjugate gradients preconditioned by smoothed-aggregation AMG whose
+    near-null space is the six rigid-body modes (Vanek, Mandel & Brezina 1996;
+    pyamg), for models too large to factorize. Same ``solve`` interface as a
+    Factorization; ``tol`` is the relative residual."""
+
+    backend: str
+    n: int
+    factor_seconds: float
+    _ml: object
+    _K: object
+    tol: float = 1e-8
+    maxiter: int = 2000
+    iterations: list = None
+
+    def solve(self, B: np.ndarray) -> np.ndarray:
+        import scipy.sparse.linalg as spla
+        B = np.asarray(B, float)
+        cols = B.reshape(self.n, -1)
+        X = np.zeros_like(cols)
+        M = self._ml.aspreconditioner(cycle="V")
+        self.iterations = []
+        for j in range(cols.shape[1]):
+            it = [0]
+
+            def count(_):
+                it[0] += 1
+            X[:, j], info = spla.cg(self._K, cols[:, j], rtol=self.tol, maxiter=self.maxiter, M=M,
+                                    callback=count)
+            if info != 0:
+                raise SingularModelError(f"AMG-CG did not converge to {self.tol:g} in {self.maxiter} "
+                                         "iterations (unconstrained or badly conditioned model?)")
+            self.iterations.append(it[0])
+        return X.reshape(B.shape)
+
+
+def amg_solver(K: sp.spmatrix, rigid_modes: np.ndarray, *, tol: float = 1e-8) -> AMGSolver:
+    """Set up AMG-CG for SPD ``K`` with near-null space ``rigid_modes`` (n, 6)
+    restricted to the free DOFs."""
+    import pyamg
+    t = time.perf_counter()
+    K = sp.csr_matrix(K)
+    # a sparse LU on the coarsest level: pyamg's default dense pseudo-inverse
+    # made every V-cycle ~100x slower here
+    ml = pyamg.smoothed_aggregation_solver(K, B=rigid_modes, symmetry="hermitian",
+                                           presmoother=("gauss_seidel", {"sweep": "symmetric"}),
+                                           postsmoother=("gauss_seidel", {"sweep": "symmetric"}),
+                                           max_coarse=500, coarse_solver="splu")
+    return AMGSolver("amg-cg", K.shape[0], time.perf_counter() - t, ml, K, tol)

@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SingularModelError
-from .solvers import Factorization, factorize
+from .solvers import Factorization, factorize  # noqa: F401
 
 RIGID_MODE_NAMES = ("translation x", "translation y", "translation z",
                     "rotation about x", "rotation about y", "rotation about z")
@@ -85,6 +85,10 @@ class StaticModel:
                                      f"node {orphan[0] // 3}, belongs to no element)")
         free = np.setdiff1d(np.arange(K.shape[0]), fixed)
         Kff = K[free][:, free]
+        if backend == "amg":  # iterative, for models too large to factorize
+            from .solvers import amg_solver
+            R = rigid_body_modes(points) if rigid_modes is None else rigid_modes
+            return cls(K, fixed, free, amg_solver(Kff, R[free]))
         return cls(K, fixed, free, factorize(Kff, backend))
 
     def solve(self, F: np.ndarray) -> StaticSolution:
