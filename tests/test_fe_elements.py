@@ -210,13 +210,17 @@ def test_inverted_element_is_an_error():
 
 
 @pytest.mark.parametrize("backend", ["superlu", "amg"])
-def test_other_solver_backends_agree_with_pardiso(tube, backend):
-    m, K, sm, loads, sol, base, tip, P, T = tube
-    fixed = (3 * base[:, None] + np.arange(3)).ravel()
+def test_other_solver_backends_agree_with_pardiso(backend):
+    m = box_mesh(0.02, 0.02, 0.2, 0.004)
+    K = stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU))
+    z = m.points[:, 2]
+    fixed = (3 * np.flatnonzero(z < 1e-9)[:, None] + np.arange(3)).ravel()
+    F = rbe3_load_matrix(m.points, np.flatnonzero(z > 0.2 - 1e-9), [0.01, 0.01, 0.2])[:, [0, 2, 5]]
+    ref = StaticModel.build(K, m.points, fixed, backend="pardiso").solve(F).U
     if backend == "superlu":
         with pytest.warns(RuntimeWarning, match="SuperLU"):
             other = StaticModel.build(K, m.points, fixed, backend=backend)
     else:
         other = StaticModel.build(K, m.points, fixed, backend=backend)
-    U = other.solve(loads).U
-    assert np.abs(U - sol.U).max() < 1e-6 * np.abs(sol.U).max()
+    U = other.solve(F).U
+    assert np.abs(U - ref).max() < 1e-6 * np.abs(ref).max()

@@ -55,26 +55,31 @@ def element_dofs(cells: np.ndarray) -> np.ndarray:
 
 
 def _scatter(cells, blocks_iter, n_dof) -> sp.csr_matrix:
-    """Sum element matrices into a CSR matrix through 3x3 node blocks: the
-    duplicate summation sorts node pairs (n_nodes_per_element^2 per element)
-    instead of scalar entries (9x fewer keys), then one BSR -> CSR conversion."""
+    """Sum element matrices into CSR through 3x3 node blocks: one sort of the
+    node-pair keys (n_nodes_per_element^2 per element, 9x fewer than scalar
+    entries) gives each block its slot, and the 9 block components are summed
+    with ``np.bincount``; then one BSR -> CSR conversion."""
     n = n_dof // 3
-    keys, data = [], []
+    cells = cells.astype(np.int64)
+    m, k = cells.shape
+    keys = (cells[:, :, None] * n + cells[:, None, :]).ravel()
+    order = np.argsort(keys)
+    sk = keys[order]
+    first = np.r_[True, sk[1:] != sk[:-1]]
+    slot = np.empty(len(keys), dtype=np.int64)
+    slot[order] = np.cumsum(first) - 1
+    ukeys = sk[first]
+    del keys, order, sk, first
+    acc = np.zeros((3, 3, len(ukeys)))
     for sl, Ke in blocks_iter:
-        c = cells[sl].astype(np.int64)
-        k = c.shape[1]
-        keys.append((c[:, :, None] * n + c[:, None, :]).ravel())
-        data.append(Ke.reshape(len(c), k, 3, k, 3).transpose(0, 1, 3, 2, 4).reshape(-1, 3, 3))
-    keys = np.concatenate(keys)
-    data = np.concatenate(data)
-    order = np.argsort(keys, kind="stable")
-    keys = keys[order]
-    start = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-    summed = np.add.reduceat(data[order], start, axis=0)
-    ukeys = keys[start]
+        s = slot[sl.start * k * k: sl.stop * k * k]
+        K5 = Ke.reshape(len(Ke), k, 3, k, 3)
+        for i in range(3):
+            for j in range(3):
+                acc[i, j] += np.bincount(s, weights=K5[:, :, i, :, j].ravel(), minlength=len(ukeys))
     rows, cols = ukeys // n, ukeys % n
     indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))]
-    return sp.bsr_matrix((summed, cols, indptr), shape=(n_dof, n_dof)).tocsr()
+    return sp.bsr_matrix((acc.transpose(2, 0, 1), cols, indptr), shape=(n_dof, n_dof)).tocsr()
 
 
 def _chunks(m):
@@ -141,10 +146,18 @@ def centroid_B(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return strain_displacement(dNdx[:, 0])
 
 
-def element_strains(points: np.ndarray, cells: np.ndarray, U: np.ndarray, B=None) -> np.ndarray:
-    """Centroid strains (m, 6[, k]) for displacement vector(s) U (3n[, k])."""
-    B = centroid_B(points, cells) if B is None else B
+def element_strains(points: np.ndarray, cells: np.ndarray, U: np.ndarray, B=None, *,
+                    dtype=np.float64, chunk: int = 20_000) -> np.ndarray:
+    """Centroid strains (m, 6[, k]) for displacement vector(s) U (3n[, k]),
+    computed in element chunks so that the gathered U (m, 3n_e, k) never
+    exists whole; ``dtype`` float32 halves the stored unit-case responses."""
     dofs = element_dofs(cells)
     if U.ndim == 1:
-        return np.einsum("eij,ej->ei", B, U[dofs])
-    return np.einsum("eij,ejk->eik", B, U[dofs])
+        B = centroid_B(points, cells) if B is None else B
+        return np.einsum("eij,ej->ei", B, U[dofs]).astype(dtype, copy=False)
+    out = np.empty((len(cells), 6, U.shape[1]), dtype=dtype)
+    for s in range(0, len(cells), chunk):
+        sl = slice(s, min(len(cells), s + chunk))
+        Bc = centroid_B(points, cells[sl]) if B is None else B[sl]
+        out[sl] = np.matmul(Bc, U[dofs[sl]])
+    return out

@@ -1,0 +1,126 @@
+"""FE scaling on the LHDL tibia (tet4): assembly, factorization, per right-hand
+side solve time and peak memory at about 50k, 300k and 1.5M DOF; Craig-Bampton
+with 30 modes; superposition of 100 frames x 80 unit cases over the full field.
+
+Each size runs in its own process so that the peak resident memory is its own.
+Prints figures; asserts nothing.
+
+    BONESTRAIN_DATA=../shared/data .venv/bin/python benchmarks/fe_scaling.py [--sizes 3.0,1.5,0.85] [--cb]
+    --route-large amg|pardiso   solver for the largest size (default amg)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def one(size_mm: float, n_rhs: int, backend: str, cb: bool) -> dict:
+    from bonestrain.data import fetch
+    from bonestrain.fe.assembly import element_strains, mass_matrix, stiffness_matrix
+    from bonestrain.fe.couplings import rbe3_load_matrix
+    from bonestrain.fe.materials import isotropic_D
+    from bonestrain.fe.static import StaticModel
+    from bonestrain.mesh.surface import read_matlab_triangulation
+    from bonestrain.mesh.tetra import mesh_surface
+
+    out = {"size_mm": size_mm}
+    s = read_matlab_triangulation(fetch("bones-lhdl-ct/tibia_no_fib_r.mat"))
+    t = time.perf_counter()
+    m = mesh_surface(s, size=size_mm * 1e-3)
+    out["mesh_s"] = time.perf_counter() - t
+    out["n_tets"], out["n_dof"] = len(m.cells), 3 * len(m.points)
+    t = time.perf_counter()
+    K = stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), 17e9), 0.3))
+    out["assembly_s"] = time.perf_counter() - t
+    z = m.points[:, 2]
+    sn = m.surface_nodes
+    distal, top = sn[z[sn] < z.min() + 0.015], sn[z[sn] > z.max() - 0.01]
+    fixed = (3 * distal[:, None] + np.arange(3)).ravel()
+    # n_rhs unit cases: 6 at the knee, the rest as 3-component patches over the surface
+    rng = np.random.default_rng(0)
+    F = [rbe3_load_matrix(m.points, top, m.points[top].mean(axis=0))]
+    from scipy.spatial import cKDTree
+    tree = cKDTree(m.points[sn])
+    while sum(f.shape[1] for f in F) < n_rhs:
+        c = m.points[sn[rng.integers(len(sn))]]
+        _, idx = tree.query(c, k=6)
+        F.append(rbe3_load_matrix(m.points, sn[idx], c)[:, :3])
+    F = np.hstack(F)[:, :n_rhs]
+    t = time.perf_counter()
+    sm = StaticModel.build(K, m.points, fixed, backend=backend)
+    out["factorization_s"] = time.perf_counter() - t
+    out["backend"] = sm.factor.backend
+    t = time.perf_counter()
+    if backend == "amg":
+        sol = sm.solve(F[:, :2])  # iterative: time two right-hand sides, report per RHS
+        out["amg_iterations"] = sm.factor.iterations
+        out["per_rhs_s"] = (time.perf_counter() - t) / 2
+    else:
+        sol = sm.solve(F)
+        out["solve_all_s"] = time.perf_counter() - t
+        out["per_rhs_s"] = out["solve_all_s"] / n_rhs
+        # superposition: 100 frames x n_rhs unit cases over the full field
+        E_unit = element_strains(m.points, m.cells, sol.U, dtype=np.float32)  # (m, 6, k)
+        C = rng.normal(size=(n_rhs, 100)).astype(np.float32)
+        t = time.perf_counter()
+        field = (E_unit.reshape(-1, n_rhs) @ C).reshape(len(m.cells), 6, 100)
+        out["superposition_100_frames_s"] = time.perf_counter() - t
+        out["superposition_shape"] = list(field.shape)
+    if cb:
+        from bonestrain.fe.constraints import RigidSpider
+        from bonestrain.fe.craig_bampton import craig_bampton
+        M = mass_matrix(m.points, m.cells, 1900.0)
+        spiders = [RigidSpider("knee", m.points[top].mean(axis=0), top),
+                   RigidSpider("ankle", m.points[distal].mean(axis=0), distal)]
+        t = time.perf_counter()
+        body = craig_bampton(K, M, m.points, spiders, n_modes=30)
+        out["craig_bampton_30_modes_s"] = time.perf_counter() - t
+        out["cb_first_fixed_interface_hz"] = float(body.fixed_interface_frequencies_hz[0])
+    out["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", default="3.0,1.5,0.85", help="target edge lengths, mm")
+    ap.add_argument("--rhs", type=int, default=80)
+    ap.add_argument("--cb", action="store_true", help="Craig-Bampton (30 modes) at the middle size")
+    ap.add_argument("--route-large", default="amg", choices=["amg", "pardiso"])
+    ap.add_argument("--one", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--backend", default="pardiso", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one is not None:
+        print(json.dumps(one(args.one, args.rhs, args.backend, args.cb)))
+        return
+    sizes = [float(x) for x in args.sizes.split(",")]
+    print(f"{'edge mm':>8} {'tets':>9} {'DOF':>9} {'backend':>8} {'assemble s':>10} {'factor s':>9} "
+          f"{'per RHS s':>9} {'100x' + str(args.rhs) + ' s':>9} {'CB30 s':>7} {'peak GB':>8}")
+    for k, h in enumerate(sizes):
+        backend = args.route_large if k == len(sizes) - 1 and len(sizes) > 2 else "pardiso"
+        cmd = [sys.executable, __file__, "--one", str(h), "--rhs", str(args.rhs), "--backend", backend]
+        if args.cb and k == 1:
+            cmd.append("--cb")
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            print(f"{h:8.2f} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
+            continue
+        o = json.loads(r.stdout.strip().splitlines()[-1])
+        sup = o.get("superposition_100_frames_s")
+        cbt = o.get("craig_bampton_30_modes_s")
+        print(f"{h:8.2f} {o['n_tets']:9d} {o['n_dof']:9d} {o['backend']:>8} {o['assembly_s']:10.2f} "
+              f"{o['factorization_s']:9.2f} {o['per_rhs_s']:9.3f} {sup if sup is None else round(sup, 2)!s:>9} "
+              f"{cbt if cbt is None else round(cbt, 1)!s:>7} {o['peak_rss_GB']:8.2f}", flush=True)
+        if "amg_iterations" in o:
+            print(f"{'':8} AMG-CG iterations per RHS: {o['amg_iterations']}")
+        if "cb_first_fixed_interface_hz" in o:
+            print(f"{'':8} first fixed-interface mode {o['cb_first_fixed_interface_hz']:.0f} Hz")
+
+
+if __name__ == "__main__":
+    main()
