@@ -224,3 +224,20 @@ def test_other_solver_backends_agree_with_pardiso(backend):
         other = StaticModel.build(K, m.points, fixed, backend=backend)
     U = other.solve(F).U
     assert np.abs(U - ref).max() < 1e-6 * np.abs(ref).max()
+
+
+def test_stress_von_mises_and_energy():
+    from bonestrain.fe.recovery import stresses, strain_energy_density, von_mises
+    D = isotropic_D([E], NU)
+    eps = np.array([[1e-3, 0, 0, 0, 0, 0]])  # uniaxial strain
+    s = stresses(eps, D)
+    lam = E * NU / ((1 + NU) * (1 - 2 * NU))
+    mu = E / (2 * (1 + NU))
+    assert s[0, 0] == pytest.approx((lam + 2 * mu) * 1e-3) and s[0, 1] == pytest.approx(lam * 1e-3)
+    # uniaxial stress state: von Mises equals the axial stress
+    assert von_mises(np.array([120e6, 0, 0, 0, 0, 0])) == pytest.approx(120e6)
+    # pure shear tau: von Mises = sqrt(3) tau; energy = tau gamma / 2
+    gam = 1e-3
+    s = stresses(np.array([[0, 0, 0, 0, 0, gam]]), D)
+    assert von_mises(s[0]) == pytest.approx(np.sqrt(3) * mu * gam)
+    assert strain_energy_density(np.array([[0, 0, 0, 0, 0, gam]]), s)[0] == pytest.approx(0.5 * mu * gam ** 2)

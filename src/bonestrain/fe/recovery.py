@@ -58,3 +58,23 @@ def nodal_average_operator(cells: np.ndarray, n_nodes: int, weights: np.ndarray,
     s = np.asarray(A.sum(axis=1)).ravel()
     s[s == 0] = 1.0
     return sp.diags(1.0 / s) @ A
+
+
+def stresses(strain: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """Voigt stresses (m, 6[, k]) from engineering Voigt strains (m, 6[, k]) with
+    per-element elasticity matrices D (m, 6, 6)."""
+    if strain.ndim == 2:
+        return np.einsum("eij,ej->ei", D, strain)
+    return np.matmul(D, strain)
+
+
+def strain_energy_density(strain: np.ndarray, stress: np.ndarray) -> np.ndarray:
+    """U = 1/2 sigma : eps (J/m^3); engineering shear strains make the Voigt dot
+    product exact."""
+    return 0.5 * np.einsum("ei...,ei...->e...", stress, strain)
+
+
+def max_shear_strain(e: np.ndarray) -> np.ndarray:
+    """Engineering maximum shear strain e1 - e3."""
+    p = principal(e)
+    return p[..., 0] - p[..., 2]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tetra import TetMesh, boundary_faces
+from .tetra import TetMesh, boundary_faces, tets_from_gmsh
 
 
 def _mesh_occ(build, size, order):
@@ -21,22 +21,10 @@ def _mesh_occ(build, size, order):
         gmsh.model.mesh.generate(3)
         if order == 2:
             gmsh.model.mesh.setOrder(2)
-        tags, coords, _ = gmsh.model.mesh.getNodes()
-        _, en = gmsh.model.mesh.getElementsByType(4 if order == 1 else 11)
+        pts, cells = tets_from_gmsh(order)
     finally:
         gmsh.finalize()
-    npe = 4 if order == 1 else 10
-    idx = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
-    idx[tags.astype(np.int64)] = np.arange(len(tags))
-    cells = idx[en.astype(np.int64).reshape(-1, npe)]
-    if order == 2:
-        cells = cells[:, [0, 1, 2, 3, 4, 5, 6, 7, 9, 8]]
-    pts = coords.reshape(-1, 3)
-    used = np.unique(cells)
-    remap = np.full(len(pts), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    cells = remap[cells]
-    return TetMesh(pts[used], cells, boundary_faces(cells), {"order": order, "size": size})
+    return TetMesh(pts, cells, boundary_faces(cells), {"order": order, "size": size})
 
 
 def tube_mesh(outer_radius: float, inner_radius: float, length: float, size: float,

@@ -57,6 +57,27 @@ def tet_volumes(points: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) / 6.0
 
 
+def tets_from_gmsh(order: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points (n, 3) and tetrahedra (m, 4|10, VTK order) of the current gmsh
+    model, with nodes used by no tetrahedron dropped (they would be free DOFs)."""
+    import gmsh
+    node_tags, coords, _ = gmsh.model.mesh.getNodes()
+    _, enodes = gmsh.model.mesh.getElementsByType(4 if order == 1 else 11)
+    if len(enodes) == 0:
+        raise GeometryError("gmsh produced no tetrahedra")
+    npe = 4 if order == 1 else 10
+    index = np.full(int(node_tags.max()) + 1, -1, dtype=np.int64)
+    index[node_tags.astype(np.int64)] = np.arange(len(node_tags))
+    cells = index[enodes.astype(np.int64).reshape(-1, npe)]
+    if order == 2:
+        cells = cells[:, [0, 1, 2, 3, 4, 5, 6, 7, 9, 8]]  # gmsh -> VTK edge order
+    points = coords.reshape(-1, 3)
+    used = np.unique(cells)
+    remap = np.full(len(points), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return points[used], remap[cells]
+
+
 def mesh_surface(surface: TriangleSurface, *, size: float = 2.5e-3, order: int = 1,
                  feature_angle_deg: float = 40.0, threads: int = 2, name: str | None = None) -> TetMesh:
     """Tetrahedral mesh of the solid bounded by a watertight surface.
@@ -95,27 +116,12 @@ def mesh_surface(surface: TriangleSurface, *, size: float = 2.5e-3, order: int =
             # coarse meshes, and the surface is only piecewise flat anyway
             gmsh.option.setNumber("Mesh.SecondOrderLinear", 1)
             gmsh.model.mesh.setOrder(2)
-        node_tags, coords, _ = gmsh.model.mesh.getNodes()
-        etype = 4 if order == 1 else 11
-        _, enodes = gmsh.model.mesh.getElementsByType(etype)
+        points, cells = tets_from_gmsh(order)
     except Exception as exc:  # gmsh raises plain Exception with its message
         raise GeometryError(f"{name or surface.source}: gmsh failed to mesh the volume: {exc}") from None
     finally:
         gmsh.finalize()
-    if len(enodes) == 0:
-        raise GeometryError(f"{name or surface.source}: gmsh produced no tetrahedra")
-    npe = 4 if order == 1 else 10
-    index = np.full(int(node_tags.max()) + 1, -1, dtype=np.int64)
-    index[node_tags.astype(np.int64)] = np.arange(len(node_tags))
-    cells = index[enodes.astype(np.int64).reshape(-1, npe)]
-    if order == 2:
-        cells = cells[:, [0, 1, 2, 3, 4, 5, 6, 7, 9, 8]]  # gmsh -> VTK edge order
-    points = coords.reshape(-1, 3) / scale
-    # Keep only nodes used by tetrahedra (surface-only nodes would be free DOFs).
-    used = np.unique(cells)
-    remap = np.full(len(points), -1, dtype=np.int64)
-    remap[used] = np.arange(len(used))
-    points, cells = points[used], remap[cells]
+    points = points / scale
     vol = tet_volumes(points, cells)
     if (vol <= 0).any():
         bad = vol <= 0

@@ -108,6 +108,23 @@ def _analyze_tool(setup_xml, model_path, coordinates_path, external_loads_path,
     return tool
 
 
+def _only_analysis(tool, class_name: str, setup_xml):
+    """The setup's analysis of ``class_name`` (down-cast), with every other
+    analysis of the setup switched off."""
+    osim = _osim()
+    analyses = tool.getAnalysisSet()
+    found = None
+    for i in range(analyses.getSize()):
+        a = analyses.get(i)
+        if a.getConcreteClassName() == class_name and found is None:
+            found = getattr(osim, class_name).safeDownCast(a)
+        else:
+            a.setOn(False)
+    if found is None:
+        raise InputError(f"{setup_xml}: no {class_name} analysis in the setup file")
+    return found
+
+
 def _run_from_written_setup(tool, out_dir: Path, name: str, source) -> None:
     """Write the resolved setup next to the results (it reproduces the run exactly,
     as OpenSim's own setup files do), load it with its model, and run it."""
@@ -129,19 +146,11 @@ def run_static_optimization(setup_xml, model_path, coordinates_path, external_lo
     Returns the actuator forces (muscles in N, reserve/residual actuators in
     their own units) per frame.
     """
-    osim = _osim()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     tool = _analyze_tool(setup_xml, model_path, coordinates_path, external_loads_path,
                          force_set_files, t0, t1, out_dir, lowpass_hz, "so")
-    analyses = tool.getAnalysisSet()
-    so = None
-    for i in range(analyses.getSize()):
-        a = analyses.get(i)
-        if a.getConcreteClassName() == "StaticOptimization":
-            so = osim.StaticOptimization.safeDownCast(a)
-    if so is None:
-        raise InputError(f"{setup_xml}: no StaticOptimization analysis in the setup file")
+    so = _only_analysis(tool, "StaticOptimization", setup_xml)
     so.setStartTime(t0)
     so.setEndTime(t1)
     so.setStepInterval(1)
@@ -169,16 +178,7 @@ def run_joint_reaction(setup_xml, model_path, coordinates_path, external_loads_p
     out_dir.mkdir(parents=True, exist_ok=True)
     tool = _analyze_tool(setup_xml, model_path, coordinates_path, external_loads_path,
                          force_set_files, t0, t1, out_dir, lowpass_hz, "jr")
-    analyses = tool.getAnalysisSet()
-    jr = None
-    for i in range(analyses.getSize()):
-        a = analyses.get(i)
-        if a.getConcreteClassName() == "JointReaction":
-            jr = osim.JointReaction.safeDownCast(a)
-        else:
-            a.setOn(False)
-    if jr is None:
-        raise InputError(f"{setup_xml}: no JointReaction analysis in the setup file")
+    jr = _only_analysis(tool, "JointReaction", setup_xml)
     names, on, frames = osim.ArrayStr(), osim.ArrayStr(), osim.ArrayStr()
     for j, body, frame in joints:
         names.append(j)
