@@ -241,3 +241,49 @@ def test_stress_von_mises_and_energy():
     s = stresses(np.array([[0, 0, 0, 0, 0, gam]]), D)
     assert von_mises(s[0]) == pytest.approx(np.sqrt(3) * mu * gam)
     assert strain_energy_density(np.array([[0, 0, 0, 0, 0, gam]]), s)[0] == pytest.approx(0.5 * mu * gam ** 2)
+
+
+def _hex_beam(nx, ny, nz, L, h):
+    gx, gy, gz = np.linspace(0, L, nx + 1), np.linspace(0, h, ny + 1), np.linspace(0, h, nz + 1)
+    X, Y, Z = np.meshgrid(gx, gy, gz, indexing="ij")
+    pts = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    idx = np.arange(len(pts)).reshape(nx + 1, ny + 1, nz + 1)
+    i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    i, j, k = i.ravel(), j.ravel(), k.ravel()
+    cells = np.stack([idx[i, j, k], idx[i + 1, j, k], idx[i + 1, j + 1, k], idx[i, j + 1, k],
+                      idx[i, j, k + 1], idx[i + 1, j, k + 1], idx[i + 1, j + 1, k + 1], idx[i, j + 1, k + 1]], 1)
+    return pts, cells
+
+
+def test_hex8_incompatible_modes_pass_patch_and_cure_shear_locking():
+    """Voxel (hex8) models: fully integrated bricks lock in bending; with
+    incompatible modes the slender-cantilever tip deflection is within 2% of
+    beam theory on 2 elements through the depth, and the patch test still holds."""
+    pts, cells = _hex_block()
+    eps0 = np.array([1e-3, -4e-4, 2e-4, 3e-4, -5e-4, 6e-4])
+    G = np.array([[eps0[0], eps0[5] / 2, eps0[4] / 2], [eps0[5] / 2, eps0[1], eps0[3] / 2],
+                  [eps0[4] / 2, eps0[3] / 2, eps0[2]]])
+    K = stiffness_matrix(pts, cells, isotropic_D(np.full(len(cells), E), NU), incompatible_modes=True)
+    bnd = np.any((pts < 1e-9) | (pts > 1 - 1e-9), axis=1)
+    fixed = (3 * np.flatnonzero(bnd)[:, None] + np.arange(3)).ravel()
+    free = np.setdiff1d(np.arange(3 * len(pts)), fixed)
+    u = (pts @ G.T).ravel()
+    import scipy.sparse.linalg as spla
+    exact = u.copy()
+    u[free] = spla.spsolve(K[free][:, free].tocsc(), -K[free][:, fixed] @ u[fixed])
+    assert np.abs(u - exact).max() < 1e-10
+    L, h, P = 1.0, 0.1, 100.0
+    pts, cells = _hex_beam(20, 2, 2, L, h)
+    I = h ** 4 / 12
+    exact_tip = P * L ** 3 / (3 * E * I) + P * L / (5 / 6 * E / (2 * (1 + NU)) * h * h)
+    x = pts[:, 0]
+    fixed = (3 * np.flatnonzero(x < 1e-9)[:, None] + np.arange(3)).ravel()
+    tip = np.flatnonzero(x > L - 1e-9)
+    f = rbe3_load_matrix(pts, tip, [L, h / 2, h / 2])[:, 1] * P
+    tips = {}
+    for im in (False, True):
+        Kb = stiffness_matrix(pts, cells, isotropic_D(np.full(len(cells), E), NU), incompatible_modes=im)
+        U = StaticModel.build(Kb, pts, fixed).solve(f).U
+        tips[im] = U[3 * tip + 1].mean()
+    assert tips[True] == pytest.approx(exact_tip, rel=0.02)
+    assert tips[False] < 0.9 * exact_tip  # the locking the modes remove (measured: 13% stiff)

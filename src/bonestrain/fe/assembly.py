@@ -87,13 +87,22 @@ def _chunks(m):
         yield slice(s, min(m, s + CHUNK))
 
 
-def stiffness_matrix(points: np.ndarray, cells: np.ndarray, D: np.ndarray) -> sp.csr_matrix:
+def stiffness_matrix(points: np.ndarray, cells: np.ndarray, D: np.ndarray, *,
+                     incompatible_modes: bool = False) -> sp.csr_matrix:
     """Global stiffness K = sum_e sum_q w_q det J B^T D_e B (SI: N/m).
 
     ``D`` is (m, 6, 6) per element (or (6, 6) for one material).
+    ``incompatible_modes`` (hex8 only): Wilson's incompatible bending modes with
+    Taylor's correction (see :func:`_hex8_incompatible_blocks`), which is how
+    voxel (hex8) bone models avoid the shear locking of fully integrated bricks
+    in bending, as Abaqus C3D8I does.
     """
     el = element_for(cells)
     D = np.broadcast_to(D, (len(cells), 6, 6))
+    if incompatible_modes:
+        if el.name != "hex8":
+            raise ValueError("incompatible modes are defined for hex8 elements only")
+        return _scatter(cells, _hex8_incompatible_blocks(points, cells, D), 3 * len(points))
 
     def blocks():
         for sl in _chunks(len(cells)):
@@ -108,6 +117,39 @@ def stiffness_matrix(points: np.ndarray, cells: np.ndarray, D: np.ndarray) -> sp
             yield sl, Ke
 
     return _scatter(cells, blocks(), 3 * len(points))
+
+
+def _hex8_incompatible_blocks(points, cells, D):
+    """Element matrices of hex8 with 3 x 3 incompatible modes P_k = 1 - xi_k^2
+    (Wilson et al. 1973), their gradients taken with the centre Jacobian J0 and
+    scaled by det J0 / det J (Taylor, Beresford & Wilson 1976, IJNME 10:1211),
+    which makes the element pass the patch test; the 9 internal DOFs are
+    condensed statically: K = K_uu - K_ua K_aa^-1 K_au."""
+    from .elements import HEX8
+    el = HEX8
+    for sl in _chunks(len(cells)):
+        dNdx, det = shape_gradients(points, cells[sl], el, el.quad_points)
+        B = strain_displacement(dNdx)  # (m, q, 6, 24)
+        _, dN0 = el.shape(np.zeros((1, 3)))
+        X = points[cells[sl]]
+        J0 = np.einsum("ni,enj->eij", dN0[0], X)
+        invJ0 = np.linalg.inv(J0)
+        det0 = np.linalg.det(J0)
+        m = len(X)
+        Kuu = np.zeros((m, 24, 24))
+        Kua = np.zeros((m, 24, 9))
+        Kaa = np.zeros((m, 9, 9))
+        for q, xi in enumerate(el.quad_points):
+            dP = np.diag(-2 * xi)  # (3 modes, 3 natural derivatives)
+            dPdx = np.einsum("eji,ni->enj", invJ0, dP) * (det0 / det[:, q])[:, None, None]
+            G = strain_displacement(dPdx)  # (m, 6, 9)
+            w = (det[:, q] * el.quad_weights[q])[:, None, None]
+            Bq = B[:, q]
+            DB, DG = np.matmul(D[sl], Bq), np.matmul(D[sl], G)
+            Kuu += w * np.matmul(Bq.transpose(0, 2, 1), DB)
+            Kua += w * np.matmul(Bq.transpose(0, 2, 1), DG)
+            Kaa += w * np.matmul(G.transpose(0, 2, 1), DG)
+        yield sl, Kuu - np.matmul(Kua, np.linalg.solve(Kaa, Kua.transpose(0, 2, 1)))
 
 
 def mass_matrix(points: np.ndarray, cells: np.ndarray, density) -> sp.csr_matrix:
