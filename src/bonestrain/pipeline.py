@@ -34,6 +34,7 @@ from .mesh.surface import read_surface
 from .mesh.tetra import TetMesh, mesh_surface
 from .msk import opensim_run as osr
 from .msk.events import gait_cycle
+from .msk.grf import check_grf
 from .msk.loads import LoadHistory, extract_load_history
 from .msk.storage import read_storage
 from .post.sections import SECTION_COLUMNS, section_operator
@@ -107,6 +108,7 @@ def msk_stage(cfg: DemoConfig, work: Path, progress: Progress) -> tuple[LoadHist
     t1 = next_strike if cfg.t_end is None else cfg.t_end
     if not t1 > t0:
         raise InputError(f"time window [{t0}, {t1}] is empty")
+    check_grf(grf, coordinates_time=np.array([t0, t1]))
     progress(f"right gait cycle {strike:.3f}-{next_strike:.3f} s (toe off {off:.3f} s); window {t0:.3f}-{t1:.3f} s")
     progress("OpenSim static optimisation (min sum a^2)")
     so = osr.run_static_optimization(inp["so_setup"], inp["model"], inp["ik"], inp["grf_xml"],

@@ -1,0 +1,45 @@
+"""Signal processing presets of the seeds: zero-lag Butterworth low-pass filters.
+
+A zero-lag (forward-backward) Butterworth filter of order n applied with
+``sosfiltfilt`` has an effective order 2n and its -3 dB point moves below the
+design cut-off; ``order`` here is the design order of the single pass, as the
+seeds state it (e.g. 001: "2nd-order zero-lag"; Winter 2009, Biomechanics and
+Motor Control of Human Movement, 4th ed., section 3.4.4.3).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from ..errors import InputError
+
+# (order, cut-off Hz) per signal, with the seed that states it
+PRESETS = {
+    "markers_seed000": (4, 10.0),  # 000: markers 4th-order Butterworth 10 Hz
+    "grf_seed000": (4, 60.0),  # 000: GRF 60 Hz (keep impact peaks)
+    "strain_seed000": (4, 15.0),  # 000: strains 4th order 15 Hz
+    "markers_seed001": (2, 6.0),  # 001: markers 6 Hz, 2nd-order zero-lag
+    "grf_seed001": (2, 40.0),  # 001: force 40 Hz
+    "strain_seed001": (2, 7.0),  # 001: strains 2nd-order Butterworth 7 Hz (Turner et al. 1995)
+}
+
+
+def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float, order: int = 4, *, axis: int = 0,
+            name: str = "signal") -> np.ndarray:
+    """Zero-lag Butterworth low-pass of ``x`` sampled at ``rate_hz``."""
+    if not 0 < cutoff_hz < 0.5 * rate_hz:
+        raise InputError(f"{name}: cut-off {cutoff_hz} Hz must lie below the Nyquist frequency "
+                         f"{0.5 * rate_hz} Hz")
+    x = np.asarray(x, float)
+    if not np.all(np.isfinite(x)):
+        raise InputError(f"{name}: NaN or inf values; fill gaps before filtering")
+    sos = butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos")
+    return sosfiltfilt(sos, x, axis=axis)
+
+
+def lowpass_preset(x, rate_hz: float, preset: str, **kw) -> np.ndarray:
+    try:
+        order, fc = PRESETS[preset]
+    except KeyError:
+        raise ValueError(f"unknown filter preset '{preset}' (have {', '.join(PRESETS)})") from None
+    return lowpass(x, rate_hz, fc, order, **kw)

@@ -1,0 +1,65 @@
+"""Marker files, filters and GRF checks."""
+import numpy as np
+import pytest
+
+from bonestrain.errors import InputError
+from bonestrain.msk.grf import check_grf
+from bonestrain.msk.signal import lowpass, lowpass_preset
+from bonestrain.msk.storage import Storage, read_storage
+from bonestrain.msk.trc import MarkerData, read_trc, write_trc
+
+G = "opensim-gait2392/"
+
+
+def test_read_trc_walk1_and_round_trip(data_root, tmp_path):
+    mk = read_trc(data_root / G / "subject01_walk1.trc")
+    assert mk.xyz.shape == (151, 41, 3) and mk.rate_hz == 60.0
+    assert 0.5 < np.nanmean(mk.marker("R.ASIS")[:, 1]) < 1.2  # pelvis height in m (file in mm)
+    p = write_trc(tmp_path / "w.trc", mk)
+    back = read_trc(p)
+    assert back.names == mk.names and np.allclose(back.xyz, mk.xyz, atol=1e-8)
+
+
+def test_read_trc_in_metres(data_root):
+    mk = read_trc(data_root / "opencap-dropjump/DJ1.trc")
+    assert mk.rate_hz == 100 and 1.2 < mk.marker("C7")[0, 1] < 1.7  # C7 height in m
+
+
+def test_nan_marker_names_marker_and_frame(data_root, tmp_path):
+    mk = read_trc(data_root / G / "subject01_walk1.trc")
+    xyz = mk.xyz.copy()
+    k = mk.names.index("R.Heel")
+    xyz[40:43, k] = np.nan
+    p = write_trc(tmp_path / "gap.trc", MarkerData(mk.time, mk.names, xyz, mk.rate_hz))
+    with pytest.raises(InputError, match=r"marker 'R.Heel' is missing \(NaN\) at frames 41-43"):
+        read_trc(p)
+    filled = read_trc(p, fill_gaps=5)
+    assert filled.gap_report == {"R.Heel": [(40, 43)]}
+    assert np.abs(filled.xyz[40:43, k] - mk.xyz[40:43, k]).max() < 0.005  # cubic fill within 5 mm
+
+
+def test_lowpass_zero_lag_and_attenuation():
+    fs = 1000.0
+    t = np.arange(0, 2, 1 / fs)
+    slow, fast = np.sin(2 * np.pi * 2 * t), np.sin(2 * np.pi * 100 * t)
+    y = lowpass(slow + fast, fs, 10.0, 4)
+    inner = slice(200, -200)
+    assert np.abs(y[inner] - slow[inner]).max() < 0.01  # no lag, fast part removed
+    assert np.allclose(lowpass_preset(slow, fs, "strain_seed001"), lowpass(slow, fs, 7.0, 2))
+    with pytest.raises(InputError, match="Nyquist"):
+        lowpass(slow, 100.0, 60.0)
+
+
+def test_grf_units_and_time_checks(data_root):
+    grf = read_storage(data_root / G / "subject01_walk1_grf.mot")
+    check_grf(grf, body_weight_n=712.0, coordinates_time=np.array([0.5, 2.4]))
+    mm = Storage(grf.time, grf.data * np.array([1e3 if l.endswith(("_px", "_py", "_pz")) else 1
+                                                 for l in grf.labels]), grf.labels, source="grf_mm.mot")
+    with pytest.raises(InputError, match=r"grf_mm.mot: column 'ground_force_px' .*file in mm"):
+        check_grf(mm)
+    nmm = Storage(grf.time, grf.data * np.array([1e3 if "torque" in l else 1 for l in grf.labels]),
+                  grf.labels, source="grf_nmm.mot")
+    with pytest.raises(InputError, match="N mm"):
+        check_grf(nmm)
+    with pytest.raises(InputError, match="column 'time' covers"):
+        check_grf(grf, coordinates_time=np.array([0.5, 4.0]))  # IK runs to 4 s, GRF to 2.5 s
