@@ -115,3 +115,19 @@ def test_newmark_step_load_sdof_amplification_two():
     F = np.ones((3000, 1))
     res = newmark(K, M, F, dt)
     assert res.dynamic_amplification == pytest.approx(2.0, rel=1e-3)
+
+
+def test_prescribed_interface_motion_slow_equals_static_condensation(tube, cb):
+    """Base held, tip moved slowly through a transverse displacement: the modal
+    coordinates stay ~0 and the body follows the constraint mode (quasi-static)."""
+    keep = np.arange(6, cb.K.shape[0])
+    f1 = np.sqrt(sla.eigh(cb.K[np.ix_(keep, keep)], cb.M[np.ix_(keep, keep)], eigvals_only=True)[0]) / (2 * np.pi)
+    dt = 1 / f1 / 40
+    t = np.arange(0, 60 / f1, dt)
+    d = 1e-4 * (1 - np.cos(np.pi * t / t[-1])) / 2
+    res = newmark(cb.K, cb.M, np.zeros((len(t), len(cb.K))), dt, fixed=range(6),
+                  prescribed=([6], d[:, None]), zeta=0.02)
+    assert np.allclose(res.q[:, 6], d)
+    # modal coordinates: excited only by the (small) inertial coupling
+    assert np.abs(res.q[:, 12:]).max() < 1e-4 * d.max()
+    assert np.allclose(res.q[-1], res.q_static[-1], atol=1e-3 * d.max())

@@ -24,17 +24,30 @@ class TransientResult:
 
 
 def newmark(K: np.ndarray, M: np.ndarray, forces: np.ndarray, dt: float, *, fixed=(),
+            prescribed: tuple | None = None,
             zeta: float = 0.0, rayleigh: tuple[float, float] | None = None,
             beta: float = 0.25, gamma: float = 0.5, response: np.ndarray | None = None) -> TransientResult:
     """Integrate M q'' + C q' + K q = f(t) from rest; ``forces`` (n_steps, r).
 
+    ``fixed`` coordinates are held at zero; ``prescribed`` = (coordinates,
+    values (n_steps, p)) moves interface coordinates through a given history
+    (e.g. joint-centre motion): their inertia and stiffness coupling enter the
+    free equations as f_f - M_fp q''_p - K_fp q_p (accelerations by central
+    differences of the given history; damping coupling neglected).
     ``response`` (r,) is a linear output (e.g. the strain at a site per unit
     coordinate) used for the dynamic amplification factor; default: |q|_inf.
     """
     r = K.shape[0]
-    free = np.setdiff1d(np.arange(r), np.asarray(fixed, dtype=int))
+    pdofs = np.zeros(0, dtype=int) if prescribed is None else np.asarray(prescribed[0], dtype=int)
+    held = np.union1d(np.asarray(fixed, dtype=int), pdofs)
+    free = np.setdiff1d(np.arange(r), held)
     Kf, Mf = K[np.ix_(free, free)], M[np.ix_(free, free)]
-    F = np.asarray(forces, float)[:, free]
+    F = np.asarray(forces, float)[:, free].copy()
+    qp = None
+    if prescribed is not None:
+        qp = np.asarray(prescribed[1], float).reshape(len(F), len(pdofs))
+        ap = np.gradient(np.gradient(qp, dt, axis=0), dt, axis=0)
+        F -= qp @ K[np.ix_(free, pdofs)].T + ap @ M[np.ix_(free, pdofs)].T
     if rayleigh is not None:
         C = rayleigh[0] * Mf + rayleigh[1] * Kf
     elif zeta > 0:
@@ -63,6 +76,9 @@ def newmark(K: np.ndarray, M: np.ndarray, forces: np.ndarray, dt: float, *, fixe
     full[:, free] = q
     fulls = np.zeros((n, r))
     fulls[:, free] = qs
+    if qp is not None:
+        full[:, pdofs] = qp
+        fulls[:, pdofs] = qp
     if response is None:
         daf = np.abs(full).max() / max(np.abs(fulls).max(), 1e-300)
     else:
