@@ -287,3 +287,41 @@ def test_hex8_incompatible_modes_pass_patch_and_cure_shear_locking():
         tips[im] = U[3 * tip + 1].mean()
     assert tips[True] == pytest.approx(exact_tip, rel=0.02)
     assert tips[False] < 0.9 * exact_tip  # the locking the modes remove (measured: 13% stiff)
+
+
+def _tube_errors(h, order):
+    m = tube_mesh(RO, RI, L, h, order)
+    K = stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU))
+    z = m.points[:, 2]
+    base, tip = np.flatnonzero(z < 1e-9), np.flatnonzero(z > L - 1e-9)
+    sm = StaticModel.build(K, m.points, (3 * base[:, None] + np.arange(3)).ravel())
+    F = rbe3_load_matrix(m.points, tip, [0, 0, L])
+    U = sm.solve(np.column_stack([F[:, 0] * 1000, F[:, 5] * 100])).U
+    I = np.pi / 4 * (RO ** 4 - RI ** 4)
+    G = E / (2 * (1 + NU))
+    eps = element_strains(m.points, m.cells, U)
+    c, e = _section_fit(m, eps, L / 2)
+    Xd = np.column_stack([np.ones(len(c)), c[:, 0], c[:, 1], c[:, 2] - L / 2])
+    bend = -np.linalg.lstsq(Xd, e[:, 2, 0], rcond=None)[0][1] / (1000 * L / 2 / (E * I)) - 1
+    # twist rate from the mean rotation of the elements' centroids about z
+    cent = m.points[m.cells].mean(axis=1)
+    dofs = 3 * m.cells
+    ux, uy = U[dofs, 1].mean(axis=1), U[dofs + 1, 1].mean(axis=1)
+    rot = (cent[:, 0] * uy - cent[:, 1] * ux) / (cent[:, :2] ** 2).sum(axis=1)
+    mid = (cent[:, 2] > 0.3 * L) & (cent[:, 2] < 0.7 * L)
+    rate = np.polyfit(cent[mid, 2], rot[mid], 1)[0]
+    return abs(bend), abs(rate / (100 / (G * 2 * I)) - 1)
+
+
+def test_tube_convergence_order():
+    """tet4 strain and twist errors fall with the mesh size (observed order of
+    the twist-rate error >= 1 between 4 and 2 mm); tet10 is within 1% at 4 mm."""
+    errs = {h: _tube_errors(h, 1) for h in (0.004, 0.0028, 0.002)}
+    bend = [errs[h][0] for h in sorted(errs, reverse=True)]
+    twist = [errs[h][1] for h in sorted(errs, reverse=True)]
+    assert bend[0] > bend[-1] and twist[0] > twist[1] > twist[2]
+    order = np.log(twist[0] / twist[2]) / np.log(0.004 / 0.002)
+    print(f"tet4 twist-rate errors {twist}, observed order {order:.2f}; bending {bend}")
+    assert order >= 1.0
+    b10, t10 = _tube_errors(0.004, 2)
+    assert b10 < 0.01 and t10 < 0.01
