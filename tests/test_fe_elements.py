@@ -209,8 +209,11 @@ def test_inverted_element_is_an_error():
         stiffness_matrix(pts, np.array([[0, 2, 1, 3]]), isotropic_D([E], NU))
 
 
-@pytest.mark.parametrize("backend", ["superlu", "amg"])
+@pytest.mark.parametrize("backend", ["superlu", "amg", "cholmod"])
 def test_other_solver_backends_agree_with_pardiso(backend):
+    from bonestrain.fe.solvers import available_backends
+    if backend == "cholmod" and "cholmod" not in available_backends():
+        pytest.skip("scikit-sparse (CHOLMOD) not installed")
     m = box_mesh(0.02, 0.02, 0.2, 0.004)
     K = stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU))
     z = m.points[:, 2]
