@@ -101,3 +101,22 @@ def test_unknown_muscle_is_an_error(data_root, short_load_history):
     with pytest.raises(ModelError, match="no path point on body 'tibia_r'"):
         extract_load_history(d / "subject01_simbody_adjusted.osim", d / "subject01_walk1_ik.mot", so, jr,
                              muscles=["glut_max1_r"])
+
+
+def test_dropjump_external_loads_and_reserves(data_root, tmp_path):
+    """DJ1 ships no external-loads XML: ours (forces on calcn_r/l in ground)
+    drives OpenSim ID to the stored DJ1_id.sto (MACHINE_NOTES: correlation
+    0.95-0.96 for the right hip, knee and ankle with muscles excluded and 6 Hz)."""
+    from bonestrain.msk.setup_files import write_external_loads, write_reserve_actuators
+    d = data_root / "opencap-dropjump"
+    el = write_external_loads(tmp_path / "ext.xml", d / "DJ1_grf.mot",
+                              {"ground_force_calcn_r": "calcn_r", "ground_force_calcn_l": "calcn_l"})
+    idr = osr.run_inverse_dynamics(d / "final.osim", d / "DJ1_ik.mot", el, 1.45, 2.6, tmp_path / "id")
+    ref = read_storage(d / "DJ1_id.sto")
+    for lab in ("hip_flexion_r_moment", "knee_angle_r_moment", "ankle_angle_r_moment"):
+        b = np.interp(idr.time, ref.time, ref.column(lab))
+        assert np.corrcoef(idr.column(lab), b)[0, 1] > 0.9, lab
+    ra = write_reserve_actuators(tmp_path / "reserves.xml", d / "final.osim")
+    text = ra.read_text()
+    assert "residual_pelvis_ty" in text and "reserve_knee_angle_r" in text
+    assert "reserve_knee_angle_r_beta" not in text  # a constrained coordinate gets none

@@ -1,0 +1,65 @@
+"""OpenSim setup files that a trial may lack: external loads and the reserve /
+residual actuator set for static optimisation."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import ModelError
+
+
+def write_external_loads(path: str | Path, grf_mot: str | Path, feet: dict[str, str]) -> Path:
+    """ExternalLoads XML: ``feet`` maps a GRF column prefix (e.g.
+    ``ground_force_calcn_r``) to the body it acts on (``calcn_r``); force, point
+    and torque expressed in ground, as OpenCap writes its GRF files
+    (columns prefix_v{x,y,z}, prefix_p{x,y,z}, prefix_m{x,y,z})."""
+    import opensim as osim
+    el = osim.ExternalLoads()
+    for prefix, body in feet.items():
+        ef = osim.ExternalForce()
+        ef.setName(f"{body}_grf")
+        ef.set_applied_to_body(body)
+        ef.set_force_expressed_in_body("ground")
+        ef.set_point_expressed_in_body("ground")
+        ef.set_force_identifier(f"{prefix}_v")
+        ef.set_point_identifier(f"{prefix}_p")
+        ef.set_torque_identifier(f"{prefix}_m")
+        el.cloneAndAppend(ef)
+    el.setDataFileName(str(Path(grf_mot).resolve()))
+    el.printToXML(str(path))
+    return Path(path)
+
+
+def write_reserve_actuators(path: str | Path, model_path: str | Path, *, residual_optimal_force: float = 1000.0,
+                            reserve_optimal_force: float = 1.0, skip=()) -> Path:
+    """A ForceSet of CoordinateActuators: residuals on the six pelvis
+    coordinates (large optimal force: nearly free in the SO cost) and reserves
+    on every other free, unconstrained coordinate that no CoordinateActuator of
+    the model already drives (optimal force 1 N m: strongly penalised), as
+    seed 004 describes (reserve penalised, residual not)."""
+    import opensim as osim
+    model = osim.Model(str(model_path))
+    state = model.initSystem()
+    driven = set()
+    fs = model.getForceSet()
+    for i in range(fs.getSize()):
+        ca = osim.CoordinateActuator.safeDownCast(fs.get(i))
+        if ca is not None:
+            driven.add(ca.get_coordinate())
+    out = osim.ForceSet()
+    cs = model.getCoordinateSet()
+    for i in range(cs.getSize()):
+        c = cs.get(i)
+        name = c.getName()
+        if c.getLocked(state) or c.isConstrained(state) or name in driven or name in skip:
+            continue
+        a = osim.CoordinateActuator(name)
+        residual = name.startswith("pelvis_")
+        a.setName(("residual_" if residual else "reserve_") + name)
+        a.setOptimalForce(residual_optimal_force if residual else reserve_optimal_force)
+        a.setMinControl(-float("inf"))
+        a.setMaxControl(float("inf"))
+        out.cloneAndAppend(a)
+    if out.getSize() == 0:
+        raise ModelError(f"{model_path}: no coordinate left to actuate with reserves")
+    out.printToXML(str(path))
+    return Path(path)
