@@ -47,3 +47,8 @@ def test_landmarks_and_registration(tibia, data_root):
     assert np.hypot(plat[0], plat[2]) < 0.015 and np.hypot(plaf[0], plaf[2]) < 0.015
     # a right tibia: the medial malleolus is on the medial (-z) side
     assert reg.apply(lm.medial_malleolus)[2] < plaf[2]
+
+
+def test_meshing_is_reproducible(tibia):
+    a, b = mesh_surface(tibia, size=6e-3), mesh_surface(tibia, size=6e-3)
+    assert np.array_equal(a.cells, b.cells) and np.array_equal(a.points, b.points)

@@ -12,7 +12,8 @@ def main(argv=None) -> int:
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("demo", help="gait2392 subject01 walking -> LHDL tibia strains")
     d.add_argument("--out", default="demo_out", help="output directory (must not exist or be empty)")
-    d.add_argument("--mesh-size", type=float, default=2.5, help="target tet edge length, mm (default 2.5)")
+    d.add_argument("--mesh-size", type=float, default=4.0, help="target tet edge length, mm (default 4)")
+    d.add_argument("--order", type=int, default=2, choices=[1, 2], help="element order: 1 tet4, 2 tet10 (default)")
     d.add_argument("--t-start", type=float, default=None, help="start time, s (default: right heel strike)")
     d.add_argument("--t-end", type=float, default=None, help="end time, s (default: next right heel strike)")
     d.add_argument("--solver", default=None, choices=["pardiso", "cholmod", "superlu"])
@@ -25,7 +26,7 @@ def main(argv=None) -> int:
         if args.command == "demo":
             from .pipeline import DemoConfig, run_demo
             extra = {"surface_file": args.surface} if args.surface else {}
-            cfg = DemoConfig(mesh_size_m=args.mesh_size * 1e-3, t_start=args.t_start, t_end=args.t_end,
+            cfg = DemoConfig(mesh_size_m=args.mesh_size * 1e-3, element_order=args.order, t_start=args.t_start, t_end=args.t_end,
                              solver=args.solver, **extra,
                              muscles=tuple(m.strip() for m in args.muscles.split(",")) if args.muscles else None)
             out = run_demo(args.out, cfg, quiet=args.quiet, make_report=not args.no_report)

@@ -46,7 +46,11 @@ GAIT = "opensim-gait2392"
 @dataclass(frozen=True)
 class DemoConfig:
     """Every setting of the demo run (written whole to manifest.json)."""
-    mesh_size_m: float = 2.5e-3  # ~150k tet4 on the LHDL tibia
+    # tet10 at 4 mm (37k elements, 177k DOF): surface strains of tet4 converge
+    # slowly (tube test: 2.8% at 4 mm against 0.3% for tet10); site strains
+    # measured: tet4 2.5 mm 372-406 ue, tet10 4 mm 515 ue, tet10 3 mm 454 ue at AM
+    mesh_size_m: float = 4e-3
+    element_order: int = 2
     material: str = "seed000_cortical"
     t_start: float | None = None  # None: right heel strike (from the GRF)
     t_end: float | None = None  # None: next right heel strike
@@ -152,8 +156,9 @@ def fe_model_stage(cfg: DemoConfig, progress: Progress) -> tuple[TetMesh, Materi
     surf = read_surface(path, units="mm")
     progress(f"{path.name}: {len(surf.faces)} triangles, {surf.volume() * 1e6:.0f} cm3; meshing "
              f"(target edge {cfg.mesh_size_m * 1e3:.1f} mm)")
-    mesh = mesh_surface(surf, size=cfg.mesh_size_m, name=str(path))
-    progress(f"{mesh.meta['n_cells']} tet4, {mesh.meta['n_nodes']} nodes")
+    mesh = mesh_surface(surf, size=cfg.mesh_size_m, order=cfg.element_order, name=str(path))
+    progress(f"{mesh.meta['n_cells']} {'tet4' if cfg.element_order == 1 else 'tet10'}, "
+             f"{mesh.meta['n_nodes']} nodes")
     return mesh, homogeneous(len(mesh.cells), cfg.material), surf
 
 
@@ -420,7 +425,8 @@ def _summary(lh, hist, events, mesh, lm, eq, ankle, reg, sol, timings, cfg) -> d
                                    "moment_Nm": float(np.abs(fbr[:, 3:]).max()),
                                    "force_BW": float(np.linalg.norm(fbr[:, :3], axis=1).max() / bw)},
         "model": {"n_nodes": int(len(mesh.points)), "n_elements": int(len(mesh.cells)),
-                  "element": "tet4", "n_dof": sol.timings["n_dof"], "n_unit_cases": len(lm.case_names),
+                  "element": "tet4" if cfg.element_order == 1 else "tet10",
+                  "n_dof": sol.timings["n_dof"], "n_unit_cases": len(lm.case_names),
                   "material": cfg.material, "solver": sol.timings["backend"]},
         "boundary_conditions": lm.description,
         "attachment_distance_to_surface_mm": {k: v * 1e3 for k, v in lm.attachment_distance.items()},

@@ -210,7 +210,7 @@ td,th{{border:1px solid #bbb;padding:3px 8px;font-size:13px}}img{{max-width:100%
 <h1>bonestrain: tibial strain during walking</h1>
 <p>{html.escape(summary['subject']['model'])}, trial {summary['subject']['trial']}, body weight
 {summary['subject']['body_weight_N']:.0f} N; {summary['frames']} frames
-{summary['time_window_s'][0]:.3f}-{summary['time_window_s'][1]:.3f} s. FE: {summary['model']['n_elements']} tet4,
+{summary['time_window_s'][0]:.3f}-{summary['time_window_s'][1]:.3f} s. FE: {summary['model']['n_elements']} {summary['model']['element']},
 {summary['model']['n_dof']} DOF, {html.escape(summary['model']['material'])}, solver {summary['model']['solver']}.</p>
 <h2>Peak strains at the mid-shaft sites</h2>{_table(['site', 'max principal (µε)', 'min principal (µε)', 'max shear (µε)', 'max principal rate (µε/s)'], site_rows)}
 <img src="sites.png">

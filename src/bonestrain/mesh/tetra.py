@@ -79,11 +79,12 @@ def tets_from_gmsh(order: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def mesh_surface(surface: TriangleSurface, *, size: float = 2.5e-3, order: int = 1,
-                 feature_angle_deg: float = 40.0, threads: int = 2, name: str | None = None) -> TetMesh:
+                 feature_angle_deg: float = 40.0, threads: int = 1, name: str | None = None) -> TetMesh:
     """Tetrahedral mesh of the solid bounded by a watertight surface.
 
-    ``size`` is the target element edge length in metres (2.5 mm gives ~150k tets
-    on the LHDL tibia); ``order`` 1 (tet4) or 2 (tet10).
+    ``size`` is the target element edge length in metres (2.5 mm gives ~140k tets
+    on the LHDL tibia); ``order`` 1 (tet4) or 2 (tet10). ``threads`` 1 keeps the
+    mesh reproducible: multi-threaded HXT gives a different mesh on every run.
     """
     import gmsh
 
