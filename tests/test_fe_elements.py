@@ -181,10 +181,13 @@ def test_rbe3_resultant_exact_and_no_stiffness():
     f = T @ w
     R = resultant(x, f.ravel(), about=p)
     assert np.allclose(R, w, atol=1e-12)
-    # RBE3 only produces loads: the stiffness of the model is untouched (load
-    # matrix maps wrenches to forces, nothing is added to K).
+    # a pure force at the nodes' centroid is shared equally (uniform weights),
+    # and a force off the centroid adds exactly the moment of its offset
+    c = x.mean(axis=0)
+    Tc = rbe3_distribution(x, c)
+    assert np.allclose(Tc @ np.array([9.0, 0, 0, 0, 0, 0]), [[1.0, 0, 0]] * 9)
     F = rbe3_load_matrix(x, np.arange(9), p)
-    assert F.shape == (27, 6)
+    assert np.allclose(resultant(x, F @ w, about=c)[3:], w[3:] + np.cross(p - c, w[:3]))
 
 
 def test_unconstrained_model_names_free_modes():

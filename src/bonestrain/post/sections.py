@@ -18,10 +18,9 @@ from .sites import SectionFrame
 
 def section_operator(points: np.ndarray, unit_loads: np.ndarray, frame: SectionFrame) -> np.ndarray:
     """(6, k) section resultant [N Vx Vy T Mx My reordered below] per unit case."""
-    above = (points - frame.centre) @ frame.e3 > 0
-    F = unit_loads.reshape(len(points), 3, -1).copy()
-    F[~above] = 0.0
-    R = resultant(points, F.reshape(-1, unit_loads.shape[1]), about=frame.centre)  # (6, k) body axes
+    above = np.flatnonzero((points - frame.centre) @ frame.e3 > 0)
+    dofs = (3 * above[:, None] + np.arange(3)).ravel()
+    R = resultant(points[above], unit_loads[dofs], about=frame.centre)  # (6, k) body axes
     E = np.stack([frame.e1, frame.e2, frame.e3])
     f, m = E @ R[:3], E @ R[3:]
     return np.vstack([f[2], f[0], f[1], m[0], m[1], m[2]])  # N, Vx, Vy, Mx, My, T
