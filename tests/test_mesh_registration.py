@@ -52,3 +52,25 @@ def test_landmarks_and_registration(tibia, data_root):
 def test_meshing_is_reproducible(tibia):
     a, b = mesh_surface(tibia, size=6e-3), mesh_surface(tibia, size=6e-3)
     assert np.array_equal(a.cells, b.cells) and np.array_equal(a.points, b.points)
+
+
+def test_sites_around_the_midshaft_and_staple(tibia, data_root):
+    """Sites sit at their angles around the mid-shaft section (anterior = +x,
+    medial = -z for a right tibia) and the staple 5% distal to AM, on its face."""
+    from bonestrain.post.sites import MIDSHAFT_SITE_ANGLES, section_frame, select_site_nodes, staple_site
+    p, t = read_vtp_ascii(data_root / "opensim-gait2392/Geometry/tibia_r.vtp")
+    reg = register_tibia(tibia, p * 0.988523, t)
+    m = mesh_surface(tibia, size=5e-3).transformed(reg.rotation, reg.translation, reg.scale)
+    knee, ankle = np.zeros(3), np.array([0, -0.425065, 0])
+    fr = section_frame(m, knee, ankle, 0.5)
+    sites = select_site_nodes(m, fr)
+    for name, nodes in sites.items():
+        assert len(nodes) == 4
+        d = m.points[nodes].mean(axis=0) - fr.centre
+        ang = np.degrees(np.arctan2(d @ fr.e2, d @ fr.e1))  # e2 = medial for a right bone
+        assert abs((ang - MIDSHAFT_SITE_ANGLES[name] + 180) % 360 - 180) < 35, (name, ang)
+        assert abs(d @ fr.e3) < 0.005
+    st = staple_site(m, knee, ankle)
+    assert len(st) == 8
+    dy = (m.points[st].mean(axis=0) - m.points[sites["AM"]].mean(axis=0)) @ fr.e3
+    assert dy == pytest.approx(-0.05 * 0.425065, abs=0.006)

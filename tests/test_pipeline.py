@@ -48,7 +48,7 @@ def test_strains_physiological_and_sections_consistent(demo):
     s = json.loads((demo / "results/summary.json").read_text())
     for site, v in s["sites"].items():
         assert 20 < v["peak_gamma_max_ue"] < 5000, site
-    assert set(s["sites"]) == {"AM", "AL", "LA", "PL", "PM"}
+    assert set(s["sites"]) == {"AM", "AL", "LA", "PL", "PM", "ST"}
     rows = [r.split(",") for r in (demo / "results/sections.csv").read_text().splitlines()[1:]]
     mid = np.array([[float(x) for x in r[2:]] for r in rows if r[1] == "50"])
     # mid stance: the shaft is in compression (N < 0) of the order of body weights

@@ -35,10 +35,11 @@ from .mesh.tetra import TetMesh, mesh_surface
 from .msk import opensim_run as osr
 from .msk.events import gait_cycle
 from .msk.grf import check_grf
+from .msk.signal import lowpass_preset
 from .msk.loads import LoadHistory, extract_load_history
 from .msk.storage import read_storage
 from .post.sections import SECTION_COLUMNS, section_operator
-from .post.sites import section_frame, select_site_nodes, site_operator, site_strain_history
+from .post.sites import section_frame, select_site_nodes, site_operator, site_strain_history, staple_site
 
 GAIT = "opensim-gait2392"
 
@@ -320,6 +321,7 @@ def _run_into(d: Path, cfg: DemoConfig, progress: Progress, make_report: bool) -
     ap = lh.joint_point[list(lh.joint_names).index("ankle_r")]
     mid = section_frame(mesh, kp, ap, 0.5)
     sites = select_site_nodes(mesh, mid)
+    sites["ST"] = staple_site(mesh, kp, ap)
     op = site_operator(mesh, sites)
     unit_site = op.strains(sol.U)
     hist = site_strain_history(op, unit_site, C)
@@ -399,6 +401,17 @@ def _summary(lh, hist, events, mesh, lm, eq, ankle, reg, sol, timings, cfg) -> d
                "peak_e_max_principal_rate_ue_per_s": float(np.abs(rates(e1, t)).max()),
                "peak_e_min_principal_rate_ue_per_s": float(np.abs(rates(e3, t)).max()),
                "peak_gamma_max_rate_ue_per_s": float(np.abs(rates(g, t)).max())}
+        if len(t) > 12:
+            # seed 001: strains low-passed (2nd-order zero-lag Butterworth, 7 Hz)
+            # before peaks and rates (Turner et al. 1995)
+            fs = 1.0 / float(np.median(np.diff(t)))
+            f1, f3, fg = (lowpass_preset(x, fs, "strain_seed001") for x in (e1, e3, g))
+            rec["filtered_7Hz"] = {
+                "peak_e_max_principal_ue": float(f1.max()), "peak_e_min_principal_ue": float(f3.min()),
+                "peak_gamma_max_ue": float(fg.max()),
+                "peak_e_max_principal_rate_ue_per_s": float(np.abs(rates(f1, t)).max()),
+                "peak_e_min_principal_rate_ue_per_s": float(np.abs(rates(f3, t)).max()),
+                "peak_gamma_max_rate_ue_per_s": float(np.abs(rates(fg, t)).max())}
         if stance.any():
             rec["stance_peak_e_max_principal_ue"] = float(e1[stance].max())
             rec["stance_peak_e_min_principal_ue"] = float(e3[stance].min())
@@ -416,7 +429,8 @@ def _summary(lh, hist, events, mesh, lm, eq, ankle, reg, sol, timings, cfg) -> d
         "subject": {"model": "gait2392 subject01 (RRA-adjusted)", "body_weight_N": bw,
                     "total_mass_kg": lh.meta["total_mass_kg"], "trial": "walk1"},
         "events": events, "frames": int(len(t)), "time_window_s": [float(t[0]), float(t[-1])],
-        "sites": sites, "site_definition": "mid-shaft (50% knee-ankle), 4 surface nodes each, seed 001 Fig. 9",
+        "sites": sites, "site_definition": "AM, AL, LA, PL, PM: mid-shaft (50% knee-ankle), 4 surface nodes each; "
+                           "ST: 8-node staple on the AM face 5% distal (seed 001 Fig. 9)",
         "AM_stance_peak_e_max_principal_ue": sites["AM"].get("stance_peak_e_max_principal_ue"),
         "peak_joint_reactions": jr,
         "equilibrium": eq,

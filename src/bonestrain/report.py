@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-SITE_COLOURS = {"AM": "tab:red", "AL": "tab:orange", "LA": "tab:green", "PL": "tab:blue", "PM": "tab:purple"}
+SITE_COLOURS = {"AM": "tab:red", "AL": "tab:orange", "LA": "tab:green", "PL": "tab:blue", "PM": "tab:purple",
+                "ST": "tab:brown"}
 
 
 def _plt():
@@ -36,7 +37,7 @@ def figure_sites(path: Path, t, hist, events) -> Path:
         ax.set_ylabel(labels[key])
         ax.set_xlabel("right gait cycle (%)")
         ax.grid(alpha=0.3)
-    axes[0].legend(ncol=5, fontsize=8, loc="upper left")
+    axes[0].legend(ncol=6, fontsize=8, loc="upper left")
     fig.suptitle("Tibial mid-shaft strains, gait2392 subject01 walk1 (dashed: toe off)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -167,7 +168,8 @@ def comparison_rows(summary: dict) -> tuple[list, list]:
     for r in _published("published_peak_strains.csv"):
         if r["bone"] != "tibia" or "walking" not in r["activity"]:
             continue
-        site = r["site"] if r["site"] in ours else ("AM" if "medial" in r["site"] or r["site"] == "staple" else None)
+        site = {"staple": "ST", "medial staple": "ST", "medial": "AM"}.get(r["site"], r["site"])
+        site = site if site in ours else None
         if site is None or r["measure"] not in key:
             continue
         strains.append((r["study"], r["kind"], r["site"], r["measure"], r["value_microstrain"], r["sd_microstrain"],

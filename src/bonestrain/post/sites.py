@@ -79,6 +79,21 @@ def select_site_nodes(mesh: TetMesh, frame: SectionFrame, *, side: str = "r",
     return out
 
 
+# Seed 001: a simulated strain-gauge staple of 8 surface nodes on the
+# antero-medial face, distal to the AM site; we place it 5% of the knee-ankle
+# length distal to the mid-shaft (the seed's Figure 9 shows it just below AM).
+STAPLE_OFFSET = 0.05
+STAPLE_NODES = 8
+
+
+def staple_site(mesh: TetMesh, proximal_point, distal_point, *, side: str = "r",
+                level: float = 0.5 + STAPLE_OFFSET) -> np.ndarray:
+    """The 8 surface nodes of the simulated staple (seed 001, "ST")."""
+    frame = section_frame(mesh, proximal_point, distal_point, level)
+    return select_site_nodes(mesh, frame, side=side, nodes_per_site=STAPLE_NODES,
+                             angles={"ST": MIDSHAFT_SITE_ANGLES["AM"]})["ST"]
+
+
 @dataclass(frozen=True)
 class SiteOperator:
     """Maps unit-case displacements to nodal-averaged strains at site nodes."""
