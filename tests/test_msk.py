@@ -120,3 +120,57 @@ def test_dropjump_external_loads_and_reserves(data_root, tmp_path):
     text = ra.read_text()
     assert "residual_pelvis_ty" in text and "reserve_knee_angle_r" in text
     assert "reserve_knee_angle_r_beta" not in text  # a constrained coordinate gets none
+
+
+def test_bounded_min_power_qp_matches_kkt():
+    """The dual Newton QP solver reaches the exact bounded minimum-norm point
+    (checked against the KKT conditions) for p = 2 and satisfies G x = tau for p = 3."""
+    from bonestrain.msk.fast_so import bounded_min_power
+    rng = np.random.default_rng(4)
+    G = rng.normal(size=(6, 30))
+    x_true = rng.uniform(0.0, 0.3, 30)
+    tau = G @ x_true
+    lb, ub = np.full(30, 0.01), np.full(30, 1.0)
+    x, _ = bounded_min_power(G, tau, lb, ub, p=2)
+    assert np.abs(G @ x - tau).max() < 1e-8 and (x >= lb - 1e-12).all() and (x <= ub + 1e-12).all()
+    # KKT: 2 x_i - (G^T lam)_i = 0 on free variables for one lam
+    free = (x > lb + 1e-9) & (x < ub - 1e-9)
+    lam = np.linalg.lstsq(G[:, free].T, 2 * x[free], rcond=None)[0]
+    assert np.allclose(G[:, free].T @ lam, 2 * x[free], atol=1e-7)
+    assert ((G.T @ lam)[~free & (x <= lb + 1e-9)] <= 2 * lb[~free & (x <= lb + 1e-9)] + 1e-7).all()
+    x3, _ = bounded_min_power(G, tau, lb, ub, p=3)
+    assert np.abs(G @ x3 - tau).max() < 1e-6
+    assert (x3 ** 3).sum() <= (x ** 3).sum() + 1e-12  # it minimises its own cost
+
+
+def read_storage_activation(so, r, label):
+    """OpenSim's controls for ``label``: its forces divided by the same F_opt."""
+    j = r.forces.labels.index(label)
+    fopt = np.divide(r.forces.data[:, j], r.activations.data[:, j],
+                     out=np.ones(len(so.time)), where=np.abs(r.activations.data[:, j]) > 1e-12)
+    return so.column(label) / fopt
+
+
+def test_fast_so_matches_opensim_so(data_root, short_load_history):
+    """Same model, kinematics, loads and actuators: our SO reproduces OpenSim's
+    (min sum a^2): every muscle within 0.2% RMS of the largest muscle force,
+    muscles above 100 N within 1% of their own peak. Where the two differ it is
+    OpenSim's IPOPT tolerance: our cost is never higher, at the same constraints
+    (measured over the whole cycle: median 0.2%, worst 1.1% of a 64 N muscle)."""
+    from bonestrain.msk.fast_so import fast_static_optimization
+    lh, so, jr = short_load_history
+    d = data_root / G
+    r = fast_static_optimization(d / "subject01_simbody_adjusted.osim", d / "subject01_walk1_ik.mot",
+                                 d / "subject01_walk1_grf.xml", [d / "gait2392_SO_Residual_Actuators.xml"],
+                                 so.time[0], so.time[-1], times=so.time)
+    assert r.max_constraint_violation < 1e-6
+    muscles = [l for l in r.forces.labels if l not in ("FX", "FY", "FZ", "MX", "MY", "MZ")]
+    peak_all = max(np.abs(so.column(m)).max() for m in muscles)
+    for m in muscles:
+        a, b = r.forces.column(m), so.column(m)
+        rms = np.sqrt(np.mean((a - b) ** 2))
+        assert rms < 0.002 * peak_all, m
+        if np.abs(b).max() > 100:
+            assert rms < 0.01 * np.abs(b).max(), (m, rms / np.abs(b).max())
+    ref_x = np.column_stack([read_storage_activation(so, r, l) for l in r.forces.labels])
+    assert ((r.activations.data ** 2).sum(axis=1) <= (ref_x ** 2).sum(axis=1) + 1e-6).all()

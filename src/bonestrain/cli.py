@@ -16,6 +16,8 @@ def main(argv=None) -> int:
     d.add_argument("--order", type=int, default=2, choices=[1, 2], help="element order: 1 tet4, 2 tet10 (default)")
     d.add_argument("--t-start", type=float, default=None, help="start time, s (default: right heel strike)")
     d.add_argument("--t-end", type=float, default=None, help="end time, s (default: next right heel strike)")
+    d.add_argument("--so", default="fast", choices=["fast", "opensim"],
+                   help="static optimisation: fast (default, same formulation) or OpenSim's AnalyzeTool")
     d.add_argument("--solver", default=None, choices=["pardiso", "cholmod", "superlu"])
     d.add_argument("--muscles", default=None, help="comma-separated muscles (default: all on tibia_r)")
     d.add_argument("--surface", default=None, help="bone surface file (.mat/.stl, mm) instead of the LHDL tibia")
@@ -27,7 +29,7 @@ def main(argv=None) -> int:
             from .pipeline import DemoConfig, run_demo
             extra = {"surface_file": args.surface} if args.surface else {}
             cfg = DemoConfig(mesh_size_m=args.mesh_size * 1e-3, element_order=args.order, t_start=args.t_start, t_end=args.t_end,
-                             solver=args.solver, **extra,
+                             solver=args.solver, so_method=args.so, **extra,
                              muscles=tuple(m.strip() for m in args.muscles.split(",")) if args.muscles else None)
             out = run_demo(args.out, cfg, quiet=args.quiet, make_report=not args.no_report)
             print(out)

@@ -37,7 +37,7 @@ from .msk.events import gait_cycle
 from .msk.grf import check_grf
 from .msk.signal import lowpass_preset
 from .msk.loads import LoadHistory, extract_load_history
-from .msk.storage import read_storage
+from .msk.storage import read_storage, write_storage
 from .post.sections import SECTION_COLUMNS, section_operator
 from .post.sites import section_frame, select_site_nodes, site_operator, site_strain_history, staple_site
 
@@ -64,6 +64,7 @@ class DemoConfig:
     lever_muscles: tuple[str, ...] = ("rect_fem_r", "vas_med_r", "vas_int_r", "vas_lat_r")
     muscles: tuple[str, ...] | None = None  # None: every muscle with a force on tibia_r
     solver: str | None = None  # None: best available (PARDISO, CHOLMOD, SuperLU)
+    so_method: str = "fast"  # "fast" (msk.fast_so, same formulation) or "opensim" (AnalyzeTool)
     section_levels: tuple[float, ...] = (0.1, 0.2, 0.3, 0.37, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
     surface_file: str = "bones-lhdl-ct/tibia_no_fib_r.mat"  # registry name or a path (mm)
     body: str = "tibia_r"
@@ -115,14 +116,28 @@ def msk_stage(cfg: DemoConfig, work: Path, progress: Progress) -> tuple[LoadHist
         raise InputError(f"time window [{t0}, {t1}] is empty")
     check_grf(grf, coordinates_time=np.array([t0, t1]))
     progress(f"right gait cycle {strike:.3f}-{next_strike:.3f} s (toe off {off:.3f} s); window {t0:.3f}-{t1:.3f} s")
-    progress("OpenSim static optimisation (min sum a^2)")
-    so = osr.run_static_optimization(inp["so_setup"], inp["model"], inp["ik"], inp["grf_xml"],
-                                     [inp["actuators"]], t0, t1, work / "so", lowpass_hz=cfg.lowpass_hz,
-                                     progress=progress)
+    (work / "so").mkdir(parents=True, exist_ok=True)
+    forces_file = work / "so" / "so_StaticOptimization_force.sto"
+    if cfg.so_method == "opensim":
+        progress("OpenSim static optimisation (min sum a^2)")
+        so = osr.run_static_optimization(inp["so_setup"], inp["model"], inp["ik"], inp["grf_xml"],
+                                         [inp["actuators"]], t0, t1, work / "so", lowpass_hz=cfg.lowpass_hz,
+                                         progress=progress)
+    elif cfg.so_method == "fast":
+        from .msk.fast_so import fast_static_optimization
+        progress("static optimisation (min sum a^2, OpenSim's formulation, batched QP)")
+        r = fast_static_optimization(inp["model"], inp["ik"], inp["grf_xml"], [inp["actuators"]], t0, t1,
+                                     lowpass_hz=cfg.lowpass_hz, progress=progress)
+        progress(f"{r.seconds_per_frame * 1e3:.0f} ms per frame, max constraint violation "
+                 f"{r.max_constraint_violation:.1e}")
+        write_storage(forces_file, r.forces.time, r.forces.data, r.forces.labels, name="fast_so_forces")
+        so = read_storage(forces_file)
+    else:
+        raise InputError(f"so_method '{cfg.so_method}' unknown (have 'fast', 'opensim')")
     progress(f"{len(so.time)} frames; OpenSim joint reaction analysis")
     joints = [("knee_r", "child", cfg.body), ("ankle_r", "parent", cfg.body)]
     jr = osr.run_joint_reaction(inp["jr_setup"], inp["model"], inp["ik"], inp["grf_xml"], [inp["actuators"]],
-                                work / "so" / "so_StaticOptimization_force.sto", joints, t0, t1,
+                                forces_file, joints, t0, t1,
                                 work / "jr", lowpass_hz=cfg.lowpass_hz)
     progress("muscle attachments, lines of action and bone kinematics per frame")
     lh = extract_load_history(inp["model"], inp["ik"], so, jr, body=cfg.body,

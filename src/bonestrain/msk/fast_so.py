@@ -1,0 +1,210 @@
+"""Fast static optimisation with OpenSim's own formulation.
+
+OpenSim's StaticOptimization (StaticOptimizationTarget) solves, per frame,
+    min sum_i |x_i|^p   s.t.  udot(x) = udot_target,  lb <= x <= ub,
+where x_i are actuator controls, actuator i applies x_i * F_opt_i (its force
+overridden: muscle passive force is not added), F_opt of a muscle is
+``calcInextensibleTendonActiveFiberForce(s, 1)`` (active force along the
+tendon at full activation with a rigid tendon: force-length, force-velocity,
+pennation), and udot_target comes from GCV splines of the low-passed
+coordinates. OpenSim builds the (linear) constraint matrix with n_act + 1
+``realizeAcceleration`` calls per frame and solves with IPOPT: ~0.17 s per
+frame here.
+
+Here the same constraint is formed in generalised-force space,
+    M (udot_target - udot_0) = sum_i x_i F_opt_i tau_i,
+with tau_i = -dL_i/dq (muscle moment arms, from path lengths perturbed along
+each non-root coordinate: path lengths are invariant to the root joint) and
+the few non-muscle actuators' columns from OpenSim by perturbation. The
+bounded QP is solved exactly through its dual, x(lambda) = argmin over the box,
+by a damped semismooth Newton iteration (p = 2: x = clip(G^T lambda / 2)),
+and for p = 3 (AnyBody's min sum of cubed activities, seed 003) with the
+same dual and x = sign(y) sqrt(|y| / 3).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from .storage import Storage
+
+
+def _x_of_y(y, lb, ub, p):
+    if p == 2:
+        x = 0.5 * y
+        dx = np.full_like(y, 0.5)
+    else:
+        a = np.abs(y) / p
+        x = np.sign(y) * a ** (1.0 / (p - 1))
+        dx = (1.0 / (p * (p - 1))) * np.maximum(a, 1e-12) ** ((2.0 - p) / (p - 1))
+    inside = (x > lb) & (x < ub)
+    return np.clip(x, lb, ub), np.where(inside, dx, 0.0)
+
+
+def bounded_min_power(G: np.ndarray, tau: np.ndarray, lb: np.ndarray, ub: np.ndarray, *, p: float = 2.0,
+                      tol: float = 1e-9, max_iter: int = 60) -> tuple[np.ndarray, int]:
+    """Solve min sum |x|^p s.t. G x = tau, lb <= x <= ub (p = 2 or 3) exactly.
+
+    The dual d(lam) = lam.tau + sum_i min_x (|x|^p - x y_i), y = G^T lam, is
+    concave and piecewise smooth; Newton steps with backtracking on d."""
+    GG = G @ G.T
+    # start from the unbounded minimum-norm solution (x = G^T lam / 2 = G^+ tau)
+    lam = 2.0 * np.linalg.lstsq(GG, tau, rcond=None)[0]
+    scale = max(1.0, np.abs(tau).max())
+    reg = 1e-9 * np.trace(GG) / len(GG)
+
+    def dual(l):
+        y = G.T @ l
+        x, _ = _x_of_y(y, lb, ub, p)
+        return l @ tau + (np.abs(x) ** p - x * y).sum()
+
+    it = 0
+    for it in range(1, max_iter + 1):
+        y = G.T @ lam
+        x, dx = _x_of_y(y, lb, ub, p)
+        g = tau - G @ x
+        if np.abs(g).max() < tol * scale:
+            break
+        # Levenberg-type damping keeps the step finite when few variables are free
+        H = (G * dx) @ G.T + reg * np.eye(len(GG))
+        step = np.linalg.solve(H, g)
+        t, d0 = 1.0, dual(lam)
+        d1 = dual(lam + step)
+        while d1 < d0 + 1e-4 * t * (g @ step) and t > 1e-12:
+            t *= 0.5
+            d1 = dual(lam + t * step)
+        lam = lam + t * step
+        if d1 - d0 <= 1e-15 * max(abs(d0), 1.0):  # no further progress: round-off level
+            break
+    x, _ = _x_of_y(G.T @ lam, lb, ub, p)
+    return x, it
+
+
+@dataclass
+class FastSOResult:
+    forces: Storage  # actuator forces (N or N m), labels = actuator names, as OpenSim's *_force.sto
+    activations: Storage  # controls x
+    seconds_per_frame: float
+    max_constraint_violation: float  # in generalised-force units (N m or N)
+    iterations: np.ndarray
+
+
+def fast_static_optimization(model_path, coordinates_path, external_loads_path, force_set_files, t0, t1, *,
+                             lowpass_hz: float = 6.0, activation_exponent: float = 2.0, times=None,
+                             progress=None) -> FastSOResult:
+    """Static optimisation over the frames of the coordinates file in [t0, t1]
+    (or at ``times``), with OpenSim's model, external loads and actuator set."""
+    import opensim as osim
+
+    model = osim.Model(str(model_path))
+    for f in force_set_files:
+        fs = osim.ForceSet(str(f))
+        for i in range(fs.getSize()):
+            model.addForce(fs.get(i).clone())
+    model.addModelComponent(osim.ExternalLoads(str(external_loads_path), True))
+    state = model.initSystem()
+    sto = osim.Storage(str(coordinates_path))
+    if sto.isInDegrees():
+        model.getSimbodyEngine().convertDegreesToRadians(sto)
+    sto.pad(sto.getSize() // 2)
+    if lowpass_hz > 0:
+        sto.lowpassIIR(lowpass_hz)
+    splines = osim.GCVSplineSet(5, sto)
+    cs = model.getCoordinateSet()
+    coords = [cs.get(i) for i in range(cs.getSize())]
+    # the mobility (u) order of each coordinate
+    for i, c in enumerate(coords):
+        c.setSpeedValue(state, 1000.0 + i)
+    u = state.getU().to_numpy()
+    order = [int(np.flatnonzero(np.isclose(u, 1000.0 + i))[0]) for i in range(len(coords))]
+    by_u = [None] * len(coords)
+    for i, c in enumerate(coords):
+        by_u[order[i]] = c
+    names = {splines.get(i).getName(): i for i in range(splines.getSize())}
+    missing = [c.getName() for c in by_u if c.getName() not in names]
+    if missing:
+        raise InputError(f"{coordinates_path}: no column for coordinate(s) {', '.join(missing)}")
+    spl = [splines.get(names[c.getName()]) for c in by_u]
+    nonroot = [j for j, c in enumerate(by_u)
+               if c.getJoint().getParentFrame().findBaseFrame().getName() != "ground"]
+    acts = model.getActuators()
+    sa = [osim.ScalarActuator.safeDownCast(acts.get(i)) for i in range(acts.getSize())]
+    musc = [osim.Muscle.safeDownCast(a) for a in sa]
+    is_m = np.array([m is not None for m in musc])
+    lb = np.array([a.getMinControl() for a in sa])
+    ub = np.array([a.getMaxControl() for a in sa])
+    matter = model.getMatterSubsystem()
+    for a in sa:
+        a.overrideActuation(state, True)
+        a.setOverrideActuation(state, 0.0)
+    if times is None:
+        tt = np.array([sto.getStateVector(k).getTime() for k in range(sto.getSize())])
+        # as OpenSim's analyses: from the last sample at or before t0
+        first = tt[tt <= t0 + 1e-9].max() if (tt <= t0 + 1e-9).any() else tt[0]
+        times = tt[(tt >= first - 1e-9) & (tt <= t1 + 1e-9)]
+    times = np.asarray(times, float)
+    d1, d2 = osim.StdVectorInt(), osim.StdVectorInt()
+    d1.append(0)
+    d2.append(0)
+    d2.append(0)
+    mus_idx = np.flatnonzero(is_m)
+    other_idx = np.flatnonzero(~is_m)
+    h = 1e-7
+    X = np.zeros((len(times), len(sa)))
+    F = np.zeros_like(X)
+    its = np.zeros(len(times), dtype=int)
+    viol = 0.0
+    Mmat = osim.Matrix()
+    spans = None
+    start = time.perf_counter()
+    for k, t in enumerate(times):
+        state.setTime(float(t))
+        tv = osim.Vector(1, float(t))
+        q = np.array([s.calcValue(tv) for s in spl])
+        for c, v in zip(by_u, q):
+            c.setValue(state, float(v), False)
+        model.realizePosition(state)
+        L0 = np.array([musc[i].getLength(state) for i in mus_idx])
+        R = np.zeros((len(by_u), len(sa)))
+        for j in nonroot:
+            by_u[j].setValue(state, float(q[j] + h), False)
+            model.realizePosition(state)
+            # only the muscles spanning coordinate j (found on the first frame)
+            cols = mus_idx if spans is None else spans[j]
+            pos = np.searchsorted(mus_idx, cols)
+            R[j, cols] = -(np.array([musc[i].getLength(state) for i in cols]) - L0[pos]) / h
+            by_u[j].setValue(state, float(q[j]), False)
+        if spans is None:
+            # a path's length depends on a coordinate only if the path crosses its
+            # joint: the first frame's non-zero moment arms give that topology
+            spans = {j: mus_idx[np.abs(R[j, mus_idx]) > 1e-9] for j in nonroot}
+        for c, s in zip(by_u, spl):
+            c.setSpeedValue(state, s.calcDerivative(d1, tv))
+        udot_t = np.array([s.calcDerivative(d2, tv) for s in spl])
+        model.realizeVelocity(state)
+        fopt = np.array([musc[i].calcInextensibleTendonActiveFiberForce(state, 1.0) if is_m[i]
+                         else sa[i].getOptimalForce() for i in range(len(sa))])
+        model.realizeAcceleration(state)
+        udot0 = state.getUDot().to_numpy().copy()
+        matter.calcM(state, Mmat)
+        M = Mmat.to_numpy() if hasattr(Mmat, "to_numpy") else np.array(
+            [[Mmat.get(a, b) for b in range(Mmat.ncol())] for a in range(Mmat.nrow())])
+        G = R * fopt
+        for i in other_idx:  # residual / reserve actuators: their effect from OpenSim itself
+            sa[i].setOverrideActuation(state, float(fopt[i]))
+            model.realizeAcceleration(state)
+            G[:, i] = M @ (state.getUDot().to_numpy() - udot0)
+            sa[i].setOverrideActuation(state, 0.0)
+        tau = M @ (udot_t - udot0)
+        x, its[k] = bounded_min_power(G, tau, lb, ub, p=activation_exponent)
+        viol = max(viol, float(np.abs(G @ x - tau).max()))
+        X[k], F[k] = x, x * fopt
+        if progress and (k % 25 == 0 or k == len(times) - 1):
+            progress(f"fast SO frame {k + 1}/{len(times)}")
+    per = (time.perf_counter() - start) / max(len(times), 1)
+    labels = tuple(a.getName() for a in sa)
+    return FastSOResult(Storage(times, F, labels, {}, "fast_so_force", "fast SO"),
+                        Storage(times, X, labels, {}, "fast_so_activation", "fast SO"), per, viol, its)
