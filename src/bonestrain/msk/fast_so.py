@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from .opensim_run import coordinate_splines
 from .storage import Storage
 
 
@@ -106,13 +107,7 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
             model.addForce(fs.get(i).clone())
     model.addModelComponent(osim.ExternalLoads(str(external_loads_path), True))
     state = model.initSystem()
-    sto = osim.Storage(str(coordinates_path))
-    if sto.isInDegrees():
-        model.getSimbodyEngine().convertDegreesToRadians(sto)
-    sto.pad(sto.getSize() // 2)
-    if lowpass_hz > 0:
-        sto.lowpassIIR(lowpass_hz)
-    splines = osim.GCVSplineSet(5, sto)
+    sto, splines = coordinate_splines(model, coordinates_path, lowpass_hz)
     cs = model.getCoordinateSet()
     coords = [cs.get(i) for i in range(cs.getSize())]
     # the mobility (u) order of each coordinate

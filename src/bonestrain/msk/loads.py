@@ -171,7 +171,7 @@ def extract_load_history(model_path, coordinates_path, so_forces, joint_reaction
     """
     import opensim as osim
 
-    from .opensim_run import check_names, load_model
+    from .opensim_run import check_names, coordinate_splines, load_model
 
     model = load_model(model_path)
     check_names(model, bodies=[body], joints=[j for j, _ in joints], source=str(model_path))
@@ -180,15 +180,7 @@ def extract_load_history(model_path, coordinates_path, so_forces, joint_reaction
     state = model.initSystem()
     b = model.getBodySet().get(body)
 
-    # Coordinates as the OpenSim tools see them: radians, padded, IIR low-pass,
-    # then GCV splines (Woltring 1986) for values and derivatives.
-    sto = osim.Storage(str(coordinates_path))
-    if sto.isInDegrees():
-        model.getSimbodyEngine().convertDegreesToRadians(sto)
-    sto.pad(sto.getSize() // 2)
-    if lowpass_hz > 0:
-        sto.lowpassIIR(lowpass_hz)
-    splines = osim.GCVSplineSet(5, sto)
+    _, splines = coordinate_splines(model, coordinates_path, lowpass_hz)
     coords = model.getCoordinateSet()
     names_in_file = {splines.get(i).getName(): i for i in range(splines.getSize())}
     cidx = [(coords.get(i), names_in_file.get(coords.get(i).getName())) for i in range(coords.getSize())]

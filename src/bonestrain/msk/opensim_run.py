@@ -195,6 +195,20 @@ def run_joint_reaction(setup_xml, model_path, coordinates_path, external_loads_p
     return read_storage(out_dir / "jr_JointReaction_ReactionLoads.sto")
 
 
+def coordinate_splines(model, coordinates_path, lowpass_hz: float = 6.0):
+    """Coordinates as the OpenSim tools see them: radians, padded, OpenSim's IIR
+    low-pass, then quintic GCV splines (Woltring 1986) for values and derivatives.
+    Returns (the processed osim.Storage, the osim.GCVSplineSet)."""
+    osim = _osim()
+    sto = osim.Storage(str(coordinates_path))
+    if sto.isInDegrees():
+        model.getSimbodyEngine().convertDegreesToRadians(sto)
+    sto.pad(sto.getSize() // 2)
+    if lowpass_hz > 0:
+        sto.lowpassIIR(lowpass_hz)
+    return sto, osim.GCVSplineSet(5, sto)
+
+
 def check_names(model, *, bodies=(), muscles=(), joints=(), source="model") -> None:
     """Raise ModelError naming the first body/muscle/joint the model lacks."""
     for kind, names, getter in (("body", bodies, model.getBodySet()),
