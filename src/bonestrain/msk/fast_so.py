@@ -84,6 +84,85 @@ def bounded_min_power(G: np.ndarray, tau: np.ndarray, lb: np.ndarray, ub: np.nda
     return x, it
 
 
+class _ClosedFormColumns:
+    """Generalised forces of unit actuation for the usual residual actuators,
+    without an acceleration solve: CoordinateActuator (a unit column),
+    PointActuator with a body-fixed point and a global direction
+    (tau_j = d . dp/dq_j) and TorqueActuator with a global axis on one body
+    (tau_j = a . omega_j). The positions are perturbed only along the
+    coordinates of the joints between the body and ground; q' = u is assumed
+    there, and the columns are checked against OpenSim's on the first frame."""
+
+    def __init__(self, model, by_u, actuators):
+        import opensim as osim
+        self.model, self.by_u = model, by_u
+        self.items = []
+        names = [c.getName() for c in by_u]
+        for a in actuators:
+            ca, pa, ta = (osim.CoordinateActuator.safeDownCast(a), osim.PointActuator.safeDownCast(a),
+                          osim.TorqueActuator.safeDownCast(a))
+            if ca is not None:
+                self.items.append(("coord", names.index(ca.get_coordinate()), None, None))
+            elif pa is not None and not pa.get_point_is_global() and pa.get_force_is_global():
+                d = pa.get_direction().to_numpy()
+                self.items.append(("point", model.getBodySet().get(pa.get_body()), pa.get_point(),
+                                   d / np.linalg.norm(d)))
+            elif ta is not None and ta.get_torque_is_global() and ta.get_bodyB().strip() in ("", "ground"):
+                ax = ta.get_axis().to_numpy()
+                self.items.append(("torque", model.getBodySet().get(ta.get_bodyA()), None,
+                                   ax / np.linalg.norm(ax)))
+            else:
+                self.items = None
+                return
+        # coordinates that move each body: those of the joints on its path to ground
+        self.chain = {}
+        joints = model.getJointSet()
+        child_joint = {joints.get(i).getChildFrame().findBaseFrame().getName(): joints.get(i)
+                       for i in range(joints.getSize())}
+        for kind, body, _, _ in self.items:
+            if kind == "coord" or body.getName() in self.chain:
+                continue
+            idx, name = [], body.getName()
+            while name in child_joint:
+                j = child_joint[name]
+                for k in range(j.numCoordinates()):
+                    idx.append(names.index(j.get_coordinates(k).getName()))
+                name = j.getParentFrame().findBaseFrame().getName()
+            self.chain[body.getName()] = sorted(idx)
+
+    def __call__(self, state, q, h):
+        G = np.zeros((len(self.by_u), len(self.items)))
+
+        def pose(body):
+            R = body.getTransformInGround(state).R()
+            return None, np.array([[R.get(i, j) for j in range(3)] for i in range(3)])
+
+        for k, (kind, body, point, d) in enumerate(self.items):
+            if kind == "coord":
+                G[body, k] = 1.0
+        bodies = {it[1].getName(): it[1] for it in self.items if it[0] != "coord"}
+        for bname, body in bodies.items():
+            self.model.realizePosition(state)
+            base = {k: (body.findStationLocationInGround(state, it[2]).to_numpy() if it[0] == "point" else None)
+                    for k, it in enumerate(self.items) if it[0] != "coord" and it[1].getName() == bname}
+            _, R0 = pose(body)
+            for j in self.chain[bname]:
+                self.by_u[j].setValue(state, float(q[j] + h), False)
+                self.model.realizePosition(state)
+                _, R1 = pose(body)
+                W = (R1 @ R0.T - np.eye(3)) / h
+                w = np.array([W[2, 1], W[0, 2], W[1, 0]])
+                for k, b0 in base.items():
+                    kind, _, point, d = self.items[k]
+                    if kind == "point":
+                        G[j, k] = d @ (body.findStationLocationInGround(state, point).to_numpy() - b0) / h
+                    else:
+                        G[j, k] = d @ w
+                self.by_u[j].setValue(state, float(q[j]), False)
+        self.model.realizePosition(state)
+        return G
+
+
 @dataclass
 class FastSOResult:
     forces: Storage  # actuator forces (N or N m), labels = actuator names, as OpenSim's *_force.sto
@@ -91,6 +170,7 @@ class FastSOResult:
     seconds_per_frame: float
     max_constraint_violation: float  # in generalised-force units (N m or N)
     iterations: np.ndarray
+    closed_form_residuals: bool = False  # residual columns in closed form (checked on frame 1)
 
 
 def fast_static_optimization(model_path, coordinates_path, external_loads_path, force_set_files, t0, t1, *,
@@ -154,6 +234,8 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
     viol = 0.0
     Mmat = osim.Matrix()
     spans = None
+    closed = _ClosedFormColumns(model, by_u, [sa[i] for i in other_idx])
+    closed_ok = None if closed.items is not None else False
     start = time.perf_counter()
     for k, t in enumerate(times):
         state.setTime(float(t))
@@ -188,11 +270,20 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
         M = Mmat.to_numpy() if hasattr(Mmat, "to_numpy") else np.array(
             [[Mmat.get(a, b) for b in range(Mmat.ncol())] for a in range(Mmat.nrow())])
         G = R * fopt
-        for i in other_idx:  # residual / reserve actuators: their effect from OpenSim itself
-            sa[i].setOverrideActuation(state, float(fopt[i]))
-            model.realizeAcceleration(state)
-            G[:, i] = M @ (state.getUDot().to_numpy() - udot0)
-            sa[i].setOverrideActuation(state, 0.0)
+        if closed_ok and len(other_idx):
+            G[:, other_idx] = closed(state, q, h) * fopt[other_idx]
+        if closed_ok is None or not closed_ok:
+            Go = np.zeros((len(by_u), len(other_idx)))
+            for c, i in enumerate(other_idx):  # residual / reserve actuators from OpenSim itself
+                sa[i].setOverrideActuation(state, float(fopt[i]))
+                model.realizeAcceleration(state)
+                Go[:, c] = M @ (state.getUDot().to_numpy() - udot0)
+                sa[i].setOverrideActuation(state, 0.0)
+            if closed_ok is None:  # first frame: keep the closed form only if it agrees
+                closed_ok = closed.items is not None and np.allclose(
+                    closed(state, q, h) * fopt[other_idx], Go, rtol=1e-4, atol=1e-5 * np.abs(Go).max())
+                model.realizeAcceleration(state)
+            G[:, other_idx] = Go
         tau = M @ (udot_t - udot0)
         x, its[k] = bounded_min_power(G, tau, lb, ub, p=activation_exponent)
         viol = max(viol, float(np.abs(G @ x - tau).max()))
@@ -202,4 +293,5 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
     per = (time.perf_counter() - start) / max(len(times), 1)
     labels = tuple(a.getName() for a in sa)
     return FastSOResult(Storage(times, F, labels, {}, "fast_so_force", "fast SO"),
-                        Storage(times, X, labels, {}, "fast_so_activation", "fast SO"), per, viol, its)
+                        Storage(times, X, labels, {}, "fast_so_activation", "fast SO"), per, viol, its,
+                        bool(closed_ok))
