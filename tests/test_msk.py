@@ -174,3 +174,51 @@ def test_fast_so_matches_opensim_so(data_root, short_load_history):
             assert rms < 0.01 * np.abs(b).max(), (m, rms / np.abs(b).max())
     ref_x = np.column_stack([read_storage_activation(so, r, l) for l in r.forces.labels])
     assert ((r.activations.data ** 2).sum(axis=1) <= (ref_x ** 2).sum(axis=1) + 1e-6).all()
+
+
+def test_load_table_round_trip_and_errors(short_load_history, tmp_path):
+    """The documented import schema: a LoadHistory written as a table and read
+    back is the same history (and keeps its free-body balance)."""
+    from bonestrain.errors import InputError
+    from bonestrain.msk.load_table import read_load_table, write_load_table
+    lh, *_ = short_load_history
+    p = write_load_table(lh, tmp_path / "anybody_like.csv")
+    back = read_load_table(p)
+    for k in ("time", "joint_force", "joint_moment", "joint_point", "muscle_force", "attachment_direction",
+              "origin_acceleration", "angular_velocity", "angular_acceleration", "gravity", "inertia"):
+        assert np.allclose(getattr(back, k), getattr(lh, k)), k
+    assert np.allclose(back.attachment_point, lh.attachment_point, equal_nan=True)
+    assert back.muscle_names == lh.muscle_names and back.attachment_names == lh.attachment_names
+    assert np.abs(back.free_body_residual()).max() < 0.05
+    text = p.read_text().replace("soleus_r_force", "soleus_x_force", 1)
+    (tmp_path / "bad.csv").write_text(text)
+    with pytest.raises(InputError, match="names muscle 'soleus_r'"):
+        read_load_table(tmp_path / "bad.csv")
+
+
+def test_load_carriage_raises_knee_reaction(data_root, tmp_path):
+    """20% BW carried at the torso: the knee reaction on the tibia in mid stance
+    rises (003 reports +23% at 20% BW), and the tibia's free body still balances."""
+    from bonestrain.msk.fast_so import fast_static_optimization
+    from bonestrain.msk.load_carriage import add_carried_load
+    from bonestrain.msk.storage import write_storage
+    d = data_root / G
+    peaks = {}
+    for frac in (0.0, 0.2):
+        model = d / "subject01_simbody_adjusted.osim"
+        if frac:
+            model = add_carried_load(model, tmp_path / "loaded.osim", frac, mode="mass")
+        args = (model, d / "subject01_walk1_ik.mot", d / "subject01_walk1_grf.xml",
+                [d / "gait2392_SO_Residual_Actuators.xml"])
+        so = fast_static_optimization(*args, 1.0, 1.1)
+        ff = write_storage(tmp_path / f"f{frac}.sto", so.forces.time, so.forces.data, so.forces.labels)
+        jr = osr.run_joint_reaction(d / "setup_JointReaction.xml", *args, ff,
+                                    [("knee_r", "child", "tibia_r"), ("ankle_r", "parent", "tibia_r")],
+                                    1.0, 1.1, tmp_path / f"jr{frac}")
+        lh = extract_load_history(model, args[1], read_storage(ff), jr)
+        assert np.linalg.norm(lh.free_body_residual()[:, :3], axis=1).max() < 0.05
+        peaks[frac] = np.linalg.norm(lh.joint_force[0], axis=1).max()
+    # with the GRF unchanged the extra weight is carried by the residuals and the
+    # muscles: the knee load must rise, not fall
+    print(f"knee reaction peak: {peaks[0.0]:.0f} N unloaded, {peaks[0.2]:.0f} N with 20% BW")
+    assert peaks[0.2] > peaks[0.0]

@@ -1,0 +1,138 @@
+"""One documented table schema for loads computed elsewhere (AnyBody, LifeMOD,
+a lab's own pipeline): a CSV read into a LoadHistory, and written from one.
+
+Schema (one row per frame; SI units; all vectors in the bone's body frame):
+- ``time``                                       s
+- ``{joint}_on_{body}_{fx,fy,fz,mx,my,mz}``      joint reaction ON the bone (N, N m)
+- ``{joint}_point_{x,y,z}``                      its point of action (m), constant
+- ``{muscle}_force``                             muscle tension (N), >= 0
+- ``{muscle}@{point}_{x,y,z}``                   attachment location on the bone (m), blank if inactive
+- ``{muscle}@{point}_{ux,uy,uz}``                unit pull direction at the attachment
+- ``body_{ax,ay,az}``, ``body_{wx,wy,wz}``, ``body_{alx,aly,alz}``, ``gravity_{x,y,z}``
+                                                 origin acceleration, angular velocity,
+                                                 angular acceleration, gravity (body frame)
+Header lines starting with ``#`` carry ``key=value`` metadata: body, mass_kg,
+mass_center_m (x y z), inertia_kgm2 (xx yy zz xy xz yz), body_weight_N.
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .loads import LoadHistory
+
+_W = ("fx", "fy", "fz", "mx", "my", "mz")
+
+
+def write_load_table(lh: LoadHistory, path: str | Path) -> Path:
+    path = Path(path)
+    I = lh.inertia
+    def num(vals):
+        return " ".join(repr(float(v)) for v in vals)
+    head = {"body": lh.body, "mass_kg": lh.mass, "mass_center_m": num(lh.mass_center),
+            "inertia_kgm2": num((I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])),
+            "body_weight_N": lh.body_weight}
+    cols, data = ["time"], [lh.time]
+    for j, name in enumerate(lh.joint_names):
+        for d, w in enumerate(_W):
+            cols.append(f"{name}_on_{lh.body}_{w}")
+            data.append((lh.joint_force[j] if d < 3 else lh.joint_moment[j])[:, d % 3])
+        for d, ax in enumerate("xyz"):
+            cols.append(f"{name}_point_{ax}")
+            data.append(np.full(lh.n_frames, lh.joint_point[j, d]))
+    for i, m in enumerate(lh.muscle_names):
+        cols.append(f"{m}_force")
+        data.append(lh.muscle_force[i])
+    for a, pname in enumerate(lh.attachment_names):
+        key = f"{lh.muscle_names[lh.attachment_muscle[a]]}@{pname}"
+        for d, ax in enumerate("xyz"):
+            cols.append(f"{key}_{ax}")
+            data.append(lh.attachment_point[a, :, d])
+        for d, ax in enumerate(("ux", "uy", "uz")):
+            cols.append(f"{key}_{ax}")
+            data.append(lh.attachment_direction[a, :, d])
+    for prefix, arr in (("body_a", lh.origin_acceleration), ("body_w", lh.angular_velocity),
+                        ("body_al", lh.angular_acceleration), ("gravity_", lh.gravity)):
+        for d, ax in enumerate("xyz"):
+            cols.append(f"{prefix}{ax}")
+            data.append(arr[:, d])
+    M = np.column_stack(data)
+    with open(path, "w", newline="") as fh:
+        for k, v in head.items():
+            fh.write(f"# {k}={v}\n")
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for row in M:
+            w.writerow(["" if np.isnan(v) else repr(float(v)) for v in row])
+    return path
+
+
+def read_load_table(path: str | Path) -> LoadHistory:
+    """Read a load table (schema above); errors name the file and column."""
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    meta = {}
+    while lines and lines[0].startswith("#"):
+        k, _, v = lines.pop(0)[1:].strip().partition("=")
+        meta[k.strip()] = v.strip()
+    for key in ("body", "mass_kg", "mass_center_m", "inertia_kgm2", "body_weight_N"):
+        if key not in meta:
+            raise InputError(f"{path}: header line '# {key}=...' missing")
+    rows = list(csv.reader(lines))
+    cols = rows[0]
+    try:
+        data = np.array([[float(v) if v.strip() else np.nan for v in r] for r in rows[1:]])
+    except ValueError as exc:
+        raise InputError(f"{path}: non-numeric value ({exc})") from None
+    col = {c: i for i, c in enumerate(cols)}
+    body = meta["body"]
+
+    def get(name, allow_nan=False):
+        if name not in col:
+            raise InputError(f"{path}: column '{name}' missing")
+        v = data[:, col[name]]
+        if not allow_nan and np.isnan(v).any():
+            raise InputError(f"{path}: column '{name}' has empty or NaN values")
+        return v
+
+    t = get("time")
+    joints = [c[: -len(f"_on_{body}_fx")] for c in cols if c.endswith(f"_on_{body}_fx")]
+    if not joints:
+        raise InputError(f"{path}: no joint reaction columns '<joint>_on_{body}_fx'")
+    jf = np.stack([np.column_stack([get(f"{j}_on_{body}_{w}") for w in _W[:3]]) for j in joints])
+    jm = np.stack([np.column_stack([get(f"{j}_on_{body}_{w}") for w in _W[3:]]) for j in joints])
+    jp = np.stack([[get(f"{j}_point_{a}")[0] for a in "xyz"] for j in joints])
+    muscles = [c[:-6] for c in cols if c.endswith("_force")]
+    mf = np.stack([get(f"{m}_force") for m in muscles]) if muscles else np.zeros((0, len(t)))
+    if (mf < 0).any():
+        m = muscles[int(np.argwhere(mf < 0)[0, 0])]
+        raise InputError(f"{path}: column '{m}_force' is negative: muscle tension must be >= 0")
+    keys = [c[:-2] for c in cols if "@" in c and c.endswith("_x")]
+    am, an, ap, ad = [], [], [], []
+    for k in keys:
+        m, _, pname = k.partition("@")
+        if m not in muscles:
+            raise InputError(f"{path}: attachment '{k}' names muscle '{m}' without a '{m}_force' column")
+        am.append(muscles.index(m))
+        an.append(pname)
+        ap.append(np.column_stack([get(f"{k}_{a}", True) for a in "xyz"]))
+        u = np.column_stack([get(f"{k}_{a}", True) for a in ("ux", "uy", "uz")])
+        ad.append(np.nan_to_num(u))
+    kin = {p: np.column_stack([get(f"{p}{a}") for a in "xyz"]) for p in ("body_a", "body_w", "body_al", "gravity_")}
+    I6 = [float(x) for x in meta["inertia_kgm2"].split()]
+    I = np.array([[I6[0], I6[3], I6[4]], [I6[3], I6[1], I6[5]], [I6[4], I6[5], I6[2]]])
+    return LoadHistory(
+        body=body, time=t, mass=float(meta["mass_kg"]),
+        mass_center=np.array([float(x) for x in meta["mass_center_m"].split()]), inertia=I,
+        joint_names=tuple(joints), joint_force=jf, joint_moment=jm, joint_point=jp,
+        muscle_names=tuple(muscles), muscle_force=mf, attachment_muscle=np.array(am, dtype=np.int64),
+        attachment_names=tuple(an), attachment_point=np.array(ap).reshape(len(keys), len(t), 3),
+        attachment_direction=np.array(ad).reshape(len(keys), len(t), 3),
+        origin_acceleration=kin["body_a"], angular_velocity=kin["body_w"], angular_acceleration=kin["body_al"],
+        gravity=kin["gravity_"], body_weight=float(meta["body_weight_N"]), meta={"source": str(path)})
