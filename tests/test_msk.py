@@ -196,29 +196,22 @@ def test_load_table_round_trip_and_errors(short_load_history, tmp_path):
         read_load_table(tmp_path / "bad.csv")
 
 
-def test_load_carriage_raises_knee_reaction(data_root, tmp_path):
-    """20% BW carried at the torso: the knee reaction on the tibia in mid stance
-    rises (003 reports +23% at 20% BW), and the tibia's free body still balances."""
-    from bonestrain.msk.fast_so import fast_static_optimization
+def test_load_carriage_weight_appears_in_the_pelvis_residual(data_root, tmp_path):
+    """20% BW carried at the torso, as added mass or as a CoM force: with the
+    unloaded trial's GRF nothing supports it, so OpenSim's ID must find exactly
+    that extra weight in the vertical pelvis residual (the docstring's caveat)."""
     from bonestrain.msk.load_carriage import add_carried_load
-    from bonestrain.msk.storage import write_storage
     d = data_root / G
-    peaks = {}
-    for frac in (0.0, 0.2):
-        model = d / "subject01_simbody_adjusted.osim"
-        if frac:
-            model = add_carried_load(model, tmp_path / "loaded.osim", frac, mode="mass")
-        args = (model, d / "subject01_walk1_ik.mot", d / "subject01_walk1_grf.xml",
-                [d / "gait2392_SO_Residual_Actuators.xml"])
-        so = fast_static_optimization(*args, 1.0, 1.1)
-        ff = write_storage(tmp_path / f"f{frac}.sto", so.forces.time, so.forces.data, so.forces.labels)
-        jr = osr.run_joint_reaction(d / "setup_JointReaction.xml", *args, ff,
-                                    [("knee_r", "child", "tibia_r"), ("ankle_r", "parent", "tibia_r")],
-                                    1.0, 1.1, tmp_path / f"jr{frac}")
-        lh = extract_load_history(model, args[1], read_storage(ff), jr)
-        assert np.linalg.norm(lh.free_body_residual()[:, :3], axis=1).max() < 0.05
-        peaks[frac] = np.linalg.norm(lh.joint_force[0], axis=1).max()
-    # with the GRF unchanged the extra weight is carried by the residuals and the
-    # muscles: the knee load must rise, not fall
-    print(f"knee reaction peak: {peaks[0.0]:.0f} N unloaded, {peaks[0.2]:.0f} N with 20% BW")
-    assert peaks[0.2] > peaks[0.0]
+    base = d / "subject01_simbody_adjusted.osim"
+    args = (d / "subject01_walk1_ik.mot", d / "subject01_walk1_grf.xml", 1.0, 1.2)
+    ref = osr.run_inverse_dynamics(base, *args, tmp_path / "id0").column("pelvis_ty_force")
+    model = osr.load_model(base)
+    bw = sum(model.getBodySet().get(i).getMass() for i in range(model.getBodySet().getSize())) * 9.80665
+    for mode in ("mass", "force"):
+        loaded = add_carried_load(base, tmp_path / f"loaded_{mode}.osim", 0.2, mode=mode)
+        idr = osr.run_inverse_dynamics(loaded, *args, tmp_path / f"id_{mode}")
+        extra = idr.column("pelvis_ty_force") - ref
+        if mode == "force":  # a weight only: exactly 0.2 BW at every frame
+            assert np.allclose(extra, 0.2 * bw, rtol=1e-3)
+        else:  # weight and inertia: m (g + a_y), the torso's vertical acceleration
+            assert np.median(extra) == pytest.approx(0.2 * bw, rel=0.25)
