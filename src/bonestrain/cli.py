@@ -23,6 +23,9 @@ def main(argv=None) -> int:
     d.add_argument("--surface", default=None, help="bone surface file (.mat/.stl, mm) instead of the LHDL tibia")
     d.add_argument("--no-report", action="store_true")
     d.add_argument("--quiet", action="store_true")
+    m = sub.add_parser("msk", help="musculoskeletal loads on one bone from a TOML study")
+    m.add_argument("study", help="study file (TOML, [msk] table; see bonestrain.study)")
+    m.add_argument("--out", default="msk_out")
     args = p.parse_args(argv)
     try:
         if args.command == "demo":
@@ -32,6 +35,11 @@ def main(argv=None) -> int:
                              solver=args.solver, so_method=args.so, **extra,
                              muscles=tuple(m.strip() for m in args.muscles.split(",")) if args.muscles else None)
             out = run_demo(args.out, cfg, quiet=args.quiet, make_report=not args.no_report)
+            print(out)
+        elif args.command == "msk":
+            from .study import load_msk_study, run_msk_study
+            out = run_msk_study(load_msk_study(args.study), args.out,
+                                progress=lambda msg: print(f"msk: {msg}", file=sys.stderr, flush=True))
             print(out)
     except BonestrainError as exc:
         print(f"bonestrain: error: {exc}", file=sys.stderr)

@@ -13,7 +13,6 @@ import json
 import platform
 import shutil
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from .fe.static import StaticModel, resultant
 from .io.vtk import read_vtp_ascii, write_vtu
 from .materials import MaterialField, homogeneous
 from .mesh.surface import read_surface
+from .outdir import atomic_output_dir
 from .mesh.tetra import TetMesh, mesh_surface
 from .msk import opensim_run as osr
 from .msk.events import gait_cycle
@@ -260,21 +260,11 @@ def run_demo(out: str | Path, cfg: DemoConfig = DemoConfig(), *, quiet: bool = F
              make_report: bool = True) -> Path:
     """Run the whole chain and write ``out`` (see DESIGN.md output contract)."""
     out = Path(out).resolve()
-    if out.exists() and any(out.iterdir()):
-        raise InputError(f"{out}: output directory exists and is not empty")
     data_root()  # fail early and clearly when BONESTRAIN_DATA is unset
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     progress = Progress(quiet=quiet)
-    try:
+    with atomic_output_dir(out) as tmp:
         manifest = _run_into(tmp, cfg, progress, make_report)
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1, default=_json_default))
-        if out.exists():
-            out.rmdir()
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     progress.stage = "done"
     progress(f"results in {out}")
     return out

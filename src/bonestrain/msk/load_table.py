@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..outdir import read_lines
 from .loads import LoadHistory
 
 _W = ("fx", "fy", "fz", "mx", "my", "mz")
@@ -73,10 +74,7 @@ def write_load_table(lh: LoadHistory, path: str | Path) -> Path:
 def read_load_table(path: str | Path) -> LoadHistory:
     """Read a load table (schema above); errors name the file and column."""
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    lines = read_lines(path)
     meta = {}
     while lines and lines[0].startswith("#"):
         k, _, v = lines.pop(0)[1:].strip().partition("=")

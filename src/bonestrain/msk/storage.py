@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..outdir import read_lines
 
 
 @dataclass(frozen=True)
@@ -48,10 +49,7 @@ class Storage:
 def read_storage(path: str | Path) -> Storage:
     """Read an OpenSim .sto/.mot file. Errors name the file and the line."""
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from exc
+    lines = read_lines(path)
     try:
         end = next(i for i, l in enumerate(lines) if l.strip().lower() == "endheader")
     except StopIteration:

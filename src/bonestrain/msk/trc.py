@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..outdir import read_lines
 
 UNITS = {"mm": 1e-3, "m": 1.0, "cm": 1e-2}
 
@@ -41,10 +42,7 @@ def read_trc(path: str | Path, *, fill_gaps: int = 0) -> MarkerData:
     that many frames are filled by cubic interpolation (longer gaps stay an
     error) and listed in ``gap_report``."""
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    lines = read_lines(path)
     if len(lines) < 6 or not lines[0].startswith("PathFileType"):
         raise InputError(f"{path}: not a TRC file (first line must start with 'PathFileType')")
     keys, vals = lines[1].split("\t"), lines[2].split("\t")

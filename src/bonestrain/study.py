@@ -1,0 +1,163 @@
+"""Study files (TOML) for the musculoskeletal stage: ``bonestrain msk STUDY.toml``.
+
+    [msk]
+    model = "data:opensim-gait2392/subject01_simbody_adjusted.osim"   # "data:" = registry file
+    coordinates = "data:opensim-gait2392/subject01_walk1_ik.mot"
+    external_loads = "data:opensim-gait2392/subject01_walk1_grf.xml"
+    actuators = ["data:opensim-gait2392/gait2392_SO_Residual_Actuators.xml"]
+    setup_static_optimization = "data:opensim-gait2392/setup_static_optimization.xml"   # for so = "opensim"
+    setup_joint_reaction = "data:opensim-gait2392/setup_JointReaction.xml"
+    time = [0.618, 1.852]
+    body = "tibia_r"
+    joints = [["knee_r", "child"], ["ankle_r", "parent"]]
+    so = "fast"              # or "opensim"
+    activation_exponent = 2  # 3: min sum a^3 (fast SO)
+    lowpass_hz = 6.0
+    load_carriage_bw = 0.0   # > 0: load at the torso centre of mass (mass)
+
+Relative paths are relative to the study file. Unknown keys are an error.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .data import fetch, registry
+from .errors import InputError
+
+MSK_KEYS = {"model", "coordinates", "external_loads", "actuators", "setup_static_optimization",
+            "setup_joint_reaction", "time", "body", "joints", "so", "activation_exponent", "lowpass_hz",
+            "load_carriage_bw"}
+
+
+@dataclass(frozen=True)
+class MskStudy:
+    model: Path
+    coordinates: Path
+    external_loads: Path
+    actuators: tuple[Path, ...]
+    setup_joint_reaction: Path
+    time: tuple[float, float]
+    setup_static_optimization: Path | None = None
+    body: str = "tibia_r"
+    joints: tuple[tuple[str, str], ...] = (("knee_r", "child"), ("ankle_r", "parent"))
+    so: str = "fast"
+    activation_exponent: float = 2.0
+    lowpass_hz: float = 6.0
+    load_carriage_bw: float = 0.0
+    source: str = field(default="")
+
+
+def _resolve(value: str, base: Path, key: str, study: Path) -> Path:
+    if not isinstance(value, str):
+        raise InputError(f"{study}: [msk] {key} must be a path string, got {value!r}")
+    if value.startswith("data:"):
+        name = value[5:]
+        if name not in registry():
+            raise InputError(f"{study}: [msk] {key} = '{value}': not in the data registry")
+        return fetch(name)
+    p = (base / value).resolve()
+    if not p.exists():
+        raise InputError(f"{study}: [msk] {key} = '{value}': file not found ({p})")
+    return p
+
+
+def load_msk_study(path: str | Path) -> MskStudy:
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise InputError(f"{path}: not a readable TOML study ({exc})") from None
+    if "msk" not in doc:
+        raise InputError(f"{path}: no [msk] table")
+    m = doc["msk"]
+    unknown = set(m) - MSK_KEYS
+    if unknown:
+        raise InputError(f"{path}: [msk] unknown key(s) {', '.join(sorted(unknown))} "
+                         f"(allowed: {', '.join(sorted(MSK_KEYS))})")
+    for key in ("model", "coordinates", "external_loads", "actuators", "setup_joint_reaction", "time"):
+        if key not in m:
+            raise InputError(f"{path}: [msk] {key} missing")
+    base = path.parent
+    t = m["time"]
+    if not (isinstance(t, list) and len(t) == 2 and t[1] > t[0]):
+        raise InputError(f"{path}: [msk] time must be [start, end] with end > start, got {t!r}")
+    so = m.get("so", "fast")
+    if so not in ("fast", "opensim"):
+        raise InputError(f"{path}: [msk] so = '{so}': expected 'fast' or 'opensim'")
+    if so == "opensim" and "setup_static_optimization" not in m:
+        raise InputError(f"{path}: [msk] so = 'opensim' needs setup_static_optimization")
+    return MskStudy(
+        model=_resolve(m["model"], base, "model", path),
+        coordinates=_resolve(m["coordinates"], base, "coordinates", path),
+        external_loads=_resolve(m["external_loads"], base, "external_loads", path),
+        actuators=tuple(_resolve(a, base, "actuators", path) for a in m["actuators"]),
+        setup_joint_reaction=_resolve(m["setup_joint_reaction"], base, "setup_joint_reaction", path),
+        setup_static_optimization=(_resolve(m["setup_static_optimization"], base, "setup_static_optimization", path)
+                                   if "setup_static_optimization" in m else None),
+        time=(float(t[0]), float(t[1])), body=m.get("body", "tibia_r"),
+        joints=tuple((str(j), str(s)) for j, s in m.get("joints", [["knee_r", "child"], ["ankle_r", "parent"]])),
+        so=so, activation_exponent=float(m.get("activation_exponent", 2.0)),
+        lowpass_hz=float(m.get("lowpass_hz", 6.0)), load_carriage_bw=float(m.get("load_carriage_bw", 0.0)),
+        source=str(path))
+
+
+def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
+    """SO + JRA + load history of ``study.body``, written to ``out/loads`` with a
+    plot; atomic like the demo (a temporary folder renamed at the end)."""
+    import json
+    import shutil
+
+    import numpy as np
+
+    from .outdir import atomic_output_dir
+    from .msk import opensim_run as osr
+    from .msk.loads import extract_load_history
+    from .msk.storage import read_storage, write_storage
+
+    out = Path(out).resolve()
+    with atomic_output_dir(out) as tmp:
+        work = tmp / "work"
+        work.mkdir()
+        osr.redirect_log(work / "opensim.log")
+        model = study.model
+        osr.check_names(osr.load_model(model), bodies=[study.body], joints=[j for j, _ in study.joints],
+                        source=f"{study.source}: model {model.name}")
+        if study.load_carriage_bw > 0:
+            from .msk.load_carriage import add_carried_load
+            model = add_carried_load(model, work / "model_with_load.osim", study.load_carriage_bw, mode="mass")
+        t0, t1 = study.time
+        ff = work / "so_force.sto"
+        if study.so == "fast":
+            from .msk.fast_so import fast_static_optimization
+            progress("fast static optimisation")
+            r = fast_static_optimization(model, study.coordinates, study.external_loads, study.actuators, t0, t1,
+                                         lowpass_hz=study.lowpass_hz,
+                                         activation_exponent=study.activation_exponent, progress=progress)
+            write_storage(ff, r.forces.time, r.forces.data, r.forces.labels)
+        else:
+            progress("OpenSim static optimisation")
+            osr.run_static_optimization(study.setup_static_optimization, model, study.coordinates,
+                                        study.external_loads, study.actuators, t0, t1, work / "so",
+                                        lowpass_hz=study.lowpass_hz, activation_exponent=study.activation_exponent)
+            shutil.copy(work / "so" / "so_StaticOptimization_force.sto", ff)
+        progress("joint reaction analysis")
+        jr = osr.run_joint_reaction(study.setup_joint_reaction, model, study.coordinates, study.external_loads,
+                                    study.actuators, ff, [(j, s, study.body) for j, s in study.joints], t0, t1,
+                                    work / "jr", lowpass_hz=study.lowpass_hz)
+        lh = extract_load_history(model, study.coordinates, read_storage(ff), jr, body=study.body,
+                                  joints=study.joints, lowpass_hz=study.lowpass_hz, progress=progress)
+        lh.save(tmp / "loads")
+        from .report import figure_reactions
+        t = lh.time
+        figure_reactions(tmp / "loads" / "load_history.png", lh,
+                         {"right_heel_strike_s": t[0], "next_right_heel_strike_s": t[-1]})
+        res = lh.free_body_residual()
+        summary = {"body": lh.body, "frames": int(len(t)),
+                   "peak_joint_reactions_BW": {j: float(np.linalg.norm(lh.joint_force[k], axis=1).max()
+                                                    / lh.body_weight) for k, j in enumerate(lh.joint_names)},
+                   "free_body_residual_max_BW": float(np.linalg.norm(res[:, :3], axis=1).max() / lh.body_weight),
+                   "study": study.source}
+        (tmp / "loads" / "summary.json").write_text(json.dumps(summary, indent=1))
+    return out

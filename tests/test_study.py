@@ -1,0 +1,42 @@
+"""`bonestrain msk STUDY.toml`."""
+import json
+import os
+import subprocess
+import sys
+
+STUDY = """
+[msk]
+model = "data:opensim-gait2392/subject01_simbody_adjusted.osim"
+coordinates = "data:opensim-gait2392/subject01_walk1_ik.mot"
+external_loads = "data:opensim-gait2392/subject01_walk1_grf.xml"
+actuators = ["data:opensim-gait2392/gait2392_SO_Residual_Actuators.xml"]
+setup_joint_reaction = "data:opensim-gait2392/setup_JointReaction.xml"
+time = [1.0, 1.1]
+{extra}
+"""
+
+
+def _run(tmp_path, extra=""):
+    st = tmp_path / "study.toml"
+    st.write_text(STUDY.format(extra=extra))
+    return subprocess.run([sys.executable, "-m", "bonestrain.cli", "msk", str(st), "--out", str(tmp_path / "o")],
+                          capture_output=True, text=True, env=dict(os.environ), timeout=600)
+
+
+def test_msk_study_writes_loads(data_root, tmp_path):
+    r = _run(tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((tmp_path / "o/loads/summary.json").read_text())
+    assert s["frames"] == 7 and s["free_body_residual_max_BW"] < 0.02
+    assert 2.0 < s["peak_joint_reactions_BW"]["knee_r"] < 6.0
+    assert (tmp_path / "o/loads/load_history.png").is_file() and (tmp_path / "o/loads/load_history.npz").is_file()
+
+
+def test_msk_study_errors_are_one_line(data_root, tmp_path):
+    r = _run(tmp_path, 'so = "fastest"')
+    err = [l for l in r.stderr.splitlines() if l.startswith("bonestrain: error")]
+    assert r.returncode == 2 and len(err) == 1 and "so = 'fastest'" in err[0]
+    r = _run(tmp_path, 'body = "tibia_x"')
+    err = [l for l in r.stderr.splitlines() if l.startswith("bonestrain: error")]
+    assert r.returncode == 2 and len(err) == 1 and "tibia_x" in err[0]
+    assert not (tmp_path / "o").exists()
