@@ -63,3 +63,16 @@ def test_grf_units_and_time_checks(data_root):
         check_grf(nmm)
     with pytest.raises(InputError, match="column 'time' covers"):
         check_grf(grf, coordinates_time=np.array([0.5, 4.0]))  # IK runs to 4 s, GRF to 2.5 s
+
+
+def test_foot_com_events_and_cycle_normalisation():
+    from bonestrain.msk.events import foot_com_events, normalise_cycle
+    t = np.linspace(0, 3.05, 367)
+    x = 0.3 * np.sin(2 * np.pi * (t - 0.1) / 1.1)  # strides of 1.1 s
+    hs, to = foot_com_events(t, x)
+    assert np.allclose(np.diff(hs), 1.1, atol=2e-3)
+    assert np.allclose(hs[0], 0.1 + 1.1 / 4, atol=2e-3) and np.allclose(to[0], 0.1 + 3 * 1.1 / 4, atol=2e-3)
+    y = normalise_cycle(t, np.column_stack([t, 2 * t]), hs[0], hs[1])
+    assert y.shape == (101, 2) and np.allclose(y[[0, -1], 0], [hs[0], hs[1]]) and np.allclose(y[:, 1], 2 * y[:, 0])
+    with pytest.raises(InputError, match="outside the data"):
+        normalise_cycle(t, x, 0.0, 4.0)

@@ -36,3 +36,38 @@ def gait_cycle(time, vertical_force, *, source="GRF", threshold=CONTACT_THRESHOL
     if len(offs) == 0:
         raise InputError(f"{source}: no foot off between strikes at {t0:.3f} and {t1:.3f} s")
     return float(t0), float(offs[0]), float(t1)
+
+
+def foot_com_events(time: np.ndarray, foot_com_ap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Treadmill gait events from the antero-posterior position of the foot's
+    centre of mass (seed 001, after force data too noisy for thresholds): heel
+    strike at each local maximum (the foot furthest forward), toe off at each
+    local minimum. Times refined by a parabola through the three samples."""
+    x = np.asarray(foot_com_ap, float)
+    if not np.all(np.isfinite(x)):
+        raise InputError("foot centre-of-mass trajectory has NaN values")
+    t = np.asarray(time, float)
+
+    def extrema(sign):
+        y = sign * x
+        k = np.flatnonzero((y[1:-1] > y[:-2]) & (y[1:-1] >= y[2:])) + 1
+        a, b, c = y[k - 1], y[k], y[k + 1]
+        den = a - 2 * b + c
+        off = np.where(np.abs(den) > 1e-15, 0.5 * (a - c) / den, 0.0)
+        return t[k] + off * (t[k + 1] - t[k])
+    return extrema(1.0), extrema(-1.0)
+
+
+def normalise_cycle(time: np.ndarray, values: np.ndarray, t0: float, t1: float, n: int = 101) -> np.ndarray:
+    """Values resampled at n equally spaced points of the cycle [t0, t1]
+    (0-100%, 101 points as seed 001), linear interpolation along axis 0."""
+    if not t1 > t0:
+        raise InputError(f"gait cycle [{t0}, {t1}] is empty")
+    t = np.asarray(time, float)
+    if t0 < t[0] - 1e-9 or t1 > t[-1] + 1e-9:
+        raise InputError(f"gait cycle [{t0:.3f}, {t1:.3f}] s lies outside the data ({t[0]:.3f}-{t[-1]:.3f} s)")
+    tq = np.linspace(t0, t1, n)
+    v = np.asarray(values, float)
+    flat = v.reshape(len(t), -1)
+    out = np.column_stack([np.interp(tq, t, flat[:, j]) for j in range(flat.shape[1])])
+    return out.reshape((n,) + v.shape[1:])
