@@ -80,7 +80,6 @@ def test_orthonormalised_basis_and_hdf5_round_trip(tube, tmp_path):
     # free interface: six rigid-body modes at ~0 Hz, then elastic modes
     assert (body.frequencies_hz[:6] < 1e-3 * body.frequencies_hz[6]).all()
     # orthonormality holds for the physical basis with the full mass matrix too
-    n = 3 * len(m.points)
     assert np.allclose(body.basis.T @ (M @ body.basis), np.eye(len(body.M)), atol=1e-6)
     p = body.save(tmp_path / "tube_cb.h5")
     back = CraigBamptonBody.load(p)

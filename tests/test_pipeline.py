@@ -7,7 +7,6 @@ import sys
 import numpy as np
 import pytest
 
-from bonestrain.errors import GeometryError
 from bonestrain.pipeline import DemoConfig, run_demo
 
 SHORT = dict(mesh_size_m=5e-3, element_order=1, t_start=1.0, t_end=1.1)

@@ -21,9 +21,9 @@ import numpy as np
 
 from . import __version__
 from .coupling.loadmodel import LoadModel, build_load_model
-from .coupling.registration import Registration, register_tibia
+from .coupling.registration import register_tibia
 from .data import data_root, fetch, fetch_folder, sha256
-from .errors import BonestrainError, InputError
+from .errors import InputError
 from .fe.assembly import stiffness_matrix
 from .fe.materials import isotropic_D
 from .fe.static import StaticModel, resultant

@@ -193,11 +193,11 @@ def write_report(d: Path, lh, hist, sections, summary, ankle, mesh, field, sites
     rep = d / "report"
     rep.mkdir(exist_ok=True)
     ev = summary["events"]
-    figs = [figure_sites(rep / "sites.png", lh.time, hist, ev),
-            figure_reactions(rep / "loads.png", lh, ev),
-            figure_ankle(rep / "ankle_reaction.png", lh, ankle, ev),
-            figure_sections(rep / "sections.png", lh.time, sections, ev),
-            figure_strain_map(rep / "strain_map.png", mesh, field, sites, lm)]
+    figure_sites(rep / "sites.png", lh.time, hist, ev)
+    figure_reactions(rep / "loads.png", lh, ev)
+    figure_ankle(rep / "ankle_reaction.png", lh, ankle, ev)
+    figure_sections(rep / "sections.png", lh.time, sections, ev)
+    figure_strain_map(rep / "strain_map.png", mesh, field, sites, lm)
     strains, joints = comparison_rows(summary)
     site_rows = [(s, f"{v['peak_e_max_principal_ue']:.0f}", f"{v['peak_e_min_principal_ue']:.0f}",
                   f"{v['peak_gamma_max_ue']:.0f}", f"{v['peak_e_max_principal_rate_ue_per_s']:.0f}")

@@ -108,7 +108,6 @@ def build_load_model(mesh: TetMesh, lh: LoadHistory, *, proximal_joint: str = "k
                                  radius=articular_radius, min_cos=0.5, name=proximal_joint)
     ankle_nodes = articular_nodes(mesh, distal_centre, -axis, depth=articular_depth,
                                   radius=0.6 * articular_radius, min_cos=0.6, name=distal_joint)
-    n = len(mesh.points)
     blocks = [rbe3_load_matrix(mesh.points, knee_nodes, kp)]
     names = [f"{proximal_joint}_{w}" for w in WRENCH]
     sn = mesh.surface_nodes

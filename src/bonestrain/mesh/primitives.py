@@ -2,7 +2,6 @@
 the FE engine against closed-form solutions and for benchmarks."""
 from __future__ import annotations
 
-import numpy as np
 
 from .tetra import TetMesh, boundary_faces, tets_from_gmsh
 
