@@ -40,3 +40,16 @@ def test_msk_study_errors_are_one_line(data_root, tmp_path):
     err = [l for l in r.stderr.splitlines() if l.startswith("bonestrain: error")]
     assert r.returncode == 2 and len(err) == 1 and "tibia_x" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_msk_study_opensim_so_agrees_with_fast(data_root, tmp_path):
+    """Both SO routes through the same chain give the same knee reaction."""
+    peaks = {}
+    for so in ("fast", "opensim"):
+        d = tmp_path / so
+        d.mkdir()
+        r = _run(d, f'so = "{so}"\nsetup_static_optimization = '
+                    '"data:opensim-gait2392/setup_static_optimization.xml"')
+        assert r.returncode == 0, r.stderr[-2000:]
+        peaks[so] = json.loads((d / "o/loads/summary.json").read_text())["peak_joint_reactions_BW"]["knee_r"]
+    assert abs(peaks["fast"] - peaks["opensim"]) < 0.01 * peaks["opensim"]

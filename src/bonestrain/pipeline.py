@@ -36,12 +36,14 @@ from .msk import opensim_run as osr
 from .msk.events import gait_cycle
 from .msk.grf import check_grf
 from .msk.signal import lowpass_preset
-from .msk.loads import LoadHistory, extract_load_history
-from .msk.storage import read_storage, write_storage
+from .msk.bone_loads import bone_load_history
+from .msk.loads import LoadHistory
+from .msk.storage import read_storage
 from .post.sections import SECTION_COLUMNS, section_operator
 from .post.sites import section_frame, select_site_nodes, site_operator, site_strain_history, staple_site
 
 GAIT = "opensim-gait2392"
+ELEMENT_NAME = {1: "tet4", 2: "tet10"}
 
 
 @dataclass(frozen=True)
@@ -116,33 +118,10 @@ def msk_stage(cfg: DemoConfig, work: Path, progress: Progress) -> tuple[LoadHist
         raise InputError(f"time window [{t0}, {t1}] is empty")
     check_grf(grf, coordinates_time=np.array([t0, t1]))
     progress(f"right gait cycle {strike:.3f}-{next_strike:.3f} s (toe off {off:.3f} s); window {t0:.3f}-{t1:.3f} s")
-    (work / "so").mkdir(parents=True, exist_ok=True)
-    forces_file = work / "so" / "so_StaticOptimization_force.sto"
-    if cfg.so_method == "opensim":
-        progress("OpenSim static optimisation (min sum a^2)")
-        so = osr.run_static_optimization(inp["so_setup"], inp["model"], inp["ik"], inp["grf_xml"],
-                                         [inp["actuators"]], t0, t1, work / "so", lowpass_hz=cfg.lowpass_hz,
-                                         progress=progress)
-    elif cfg.so_method == "fast":
-        from .msk.fast_so import fast_static_optimization
-        progress("static optimisation (min sum a^2, OpenSim's formulation, batched QP)")
-        r = fast_static_optimization(inp["model"], inp["ik"], inp["grf_xml"], [inp["actuators"]], t0, t1,
-                                     lowpass_hz=cfg.lowpass_hz, progress=progress)
-        progress(f"{r.seconds_per_frame * 1e3:.0f} ms per frame, max constraint violation "
-                 f"{r.max_constraint_violation:.1e}")
-        write_storage(forces_file, r.forces.time, r.forces.data, r.forces.labels, name="fast_so_forces")
-        so = read_storage(forces_file)
-    else:
-        raise InputError(f"so_method '{cfg.so_method}' unknown (have 'fast', 'opensim')")
-    progress(f"{len(so.time)} frames; OpenSim joint reaction analysis")
-    joints = [("knee_r", "child", cfg.body), ("ankle_r", "parent", cfg.body)]
-    jr = osr.run_joint_reaction(inp["jr_setup"], inp["model"], inp["ik"], inp["grf_xml"], [inp["actuators"]],
-                                forces_file, joints, t0, t1,
-                                work / "jr", lowpass_hz=cfg.lowpass_hz)
-    progress("muscle attachments, lines of action and bone kinematics per frame")
-    lh = extract_load_history(inp["model"], inp["ik"], so, jr, body=cfg.body,
-                              joints=[(j, s) for j, s, _ in joints], muscles=cfg.muscles,
-                              lowpass_hz=cfg.lowpass_hz, progress=progress)
+    lh = bone_load_history(inp["model"], inp["ik"], inp["grf_xml"], [inp["actuators"]], t0, t1, work,
+                           jr_setup=inp["jr_setup"], so_setup=inp["so_setup"], so_method=cfg.so_method,
+                           body=cfg.body, joints=(("knee_r", "child"), ("ankle_r", "parent")),
+                           muscles=cfg.muscles, lowpass_hz=cfg.lowpass_hz, progress=progress)
     events = {"right_heel_strike_s": strike, "right_toe_off_s": off, "next_right_heel_strike_s": next_strike}
     return lh, {"events": events, "inputs": {k: str(v) for k, v in inp.items()}}
 
@@ -173,8 +152,7 @@ def fe_model_stage(cfg: DemoConfig, progress: Progress) -> tuple[TetMesh, Materi
     progress(f"{path.name}: {len(surf.faces)} triangles, {surf.volume() * 1e6:.0f} cm3; meshing "
              f"(target edge {cfg.mesh_size_m * 1e3:.1f} mm)")
     mesh = mesh_surface(surf, size=cfg.mesh_size_m, order=cfg.element_order, name=str(path))
-    progress(f"{mesh.meta['n_cells']} {'tet4' if cfg.element_order == 1 else 'tet10'}, "
-             f"{mesh.meta['n_nodes']} nodes")
+    progress(f"{mesh.meta['n_cells']} {ELEMENT_NAME[cfg.element_order]}, {mesh.meta['n_nodes']} nodes")
     return mesh, homogeneous(len(mesh.cells), cfg.material), surf
 
 
@@ -444,7 +422,7 @@ def _summary(lh, hist, events, mesh, lm, eq, ankle, reg, sol, timings, cfg) -> d
                                    "moment_Nm": float(np.abs(fbr[:, 3:]).max()),
                                    "force_BW": float(np.linalg.norm(fbr[:, :3], axis=1).max() / bw)},
         "model": {"n_nodes": int(len(mesh.points)), "n_elements": int(len(mesh.cells)),
-                  "element": "tet4" if cfg.element_order == 1 else "tet10",
+                  "element": ELEMENT_NAME[cfg.element_order],
                   "n_dof": sol.timings["n_dof"], "n_unit_cases": len(lm.case_names),
                   "material": cfg.material, "solver": sol.timings["backend"]},
         "boundary_conditions": lm.description,

@@ -107,14 +107,12 @@ def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
     """SO + JRA + load history of ``study.body``, written to ``out/loads`` with a
     plot; atomic like the demo (a temporary folder renamed at the end)."""
     import json
-    import shutil
 
     import numpy as np
 
-    from .outdir import atomic_output_dir
     from .msk import opensim_run as osr
-    from .msk.loads import extract_load_history
-    from .msk.storage import read_storage, write_storage
+    from .msk.bone_loads import bone_load_history
+    from .outdir import atomic_output_dir
 
     out = Path(out).resolve()
     with atomic_output_dir(out) as tmp:
@@ -128,26 +126,11 @@ def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
             from .msk.load_carriage import add_carried_load
             model = add_carried_load(model, work / "model_with_load.osim", study.load_carriage_bw, mode="mass")
         t0, t1 = study.time
-        ff = work / "so_force.sto"
-        if study.so == "fast":
-            from .msk.fast_so import fast_static_optimization
-            progress("fast static optimisation")
-            r = fast_static_optimization(model, study.coordinates, study.external_loads, study.actuators, t0, t1,
-                                         lowpass_hz=study.lowpass_hz,
-                                         activation_exponent=study.activation_exponent, progress=progress)
-            write_storage(ff, r.forces.time, r.forces.data, r.forces.labels)
-        else:
-            progress("OpenSim static optimisation")
-            osr.run_static_optimization(study.setup_static_optimization, model, study.coordinates,
-                                        study.external_loads, study.actuators, t0, t1, work / "so",
-                                        lowpass_hz=study.lowpass_hz, activation_exponent=study.activation_exponent)
-            shutil.copy(work / "so" / "so_StaticOptimization_force.sto", ff)
-        progress("joint reaction analysis")
-        jr = osr.run_joint_reaction(study.setup_joint_reaction, model, study.coordinates, study.external_loads,
-                                    study.actuators, ff, [(j, s, study.body) for j, s in study.joints], t0, t1,
-                                    work / "jr", lowpass_hz=study.lowpass_hz)
-        lh = extract_load_history(model, study.coordinates, read_storage(ff), jr, body=study.body,
-                                  joints=study.joints, lowpass_hz=study.lowpass_hz, progress=progress)
+        lh = bone_load_history(model, study.coordinates, study.external_loads, study.actuators, t0, t1, work,
+                               jr_setup=study.setup_joint_reaction, so_setup=study.setup_static_optimization,
+                               so_method=study.so, activation_exponent=study.activation_exponent,
+                               body=study.body, joints=study.joints, lowpass_hz=study.lowpass_hz,
+                               progress=progress)
         lh.save(tmp / "loads")
         from .report import figure_reactions
         t = lh.time

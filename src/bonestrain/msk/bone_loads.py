@@ -1,0 +1,47 @@
+"""The musculoskeletal chain for one bone: static optimisation (fast, or
+OpenSim's own), OpenSim's joint reaction analysis from its forces, and the
+LoadHistory of the bone. Used by the demo and by ``bonestrain msk``."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import InputError
+from . import opensim_run as osr
+from .loads import LoadHistory, extract_load_history
+from .storage import read_storage, write_storage
+
+
+def bone_load_history(model, coordinates, external_loads, actuators, t0: float, t1: float, work: Path, *,
+                      jr_setup, so_setup=None, so_method: str = "fast", activation_exponent: float = 2.0,
+                      body: str = "tibia_r", joints=(("knee_r", "child"), ("ankle_r", "parent")),
+                      muscles=None, lowpass_hz: float = 6.0, progress=None) -> LoadHistory:
+    """SO over [t0, t1] -> JRA of ``joints`` on ``body`` -> LoadHistory.
+    ``joints``: (joint, 'child' | 'parent') with the body on that side."""
+    say = progress or (lambda msg: None)
+    work = Path(work)
+    (work / "so").mkdir(parents=True, exist_ok=True)
+    forces_file = work / "so" / "so_StaticOptimization_force.sto"
+    if so_method == "opensim":
+        if so_setup is None:
+            raise InputError("so_method 'opensim' needs the static optimisation setup file")
+        say("OpenSim static optimisation")
+        so = osr.run_static_optimization(so_setup, model, coordinates, external_loads, actuators, t0, t1,
+                                         work / "so", lowpass_hz=lowpass_hz,
+                                         activation_exponent=activation_exponent, progress=progress)
+    elif so_method == "fast":
+        from .fast_so import fast_static_optimization
+        say("static optimisation (OpenSim's formulation, exact bounded QP)")
+        r = fast_static_optimization(model, coordinates, external_loads, actuators, t0, t1, lowpass_hz=lowpass_hz,
+                                     activation_exponent=activation_exponent, progress=progress)
+        say(f"{r.seconds_per_frame * 1e3:.0f} ms per frame, max constraint violation "
+            f"{r.max_constraint_violation:.1e}")
+        write_storage(forces_file, r.forces.time, r.forces.data, r.forces.labels, name="fast_so_forces")
+        so = read_storage(forces_file)  # exactly what the JRA reads
+    else:
+        raise InputError(f"so_method '{so_method}' unknown (have 'fast', 'opensim')")
+    say(f"{len(so.time)} frames; OpenSim joint reaction analysis")
+    jr = osr.run_joint_reaction(jr_setup, model, coordinates, external_loads, actuators, forces_file,
+                                [(j, s, body) for j, s in joints], t0, t1, work / "jr", lowpass_hz=lowpass_hz)
+    say("muscle attachments, lines of action and bone kinematics per frame")
+    return extract_load_history(model, coordinates, so, jr, body=body, joints=tuple(joints), muscles=muscles,
+                                lowpass_hz=lowpass_hz, progress=progress)
