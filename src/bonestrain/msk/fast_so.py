@@ -15,7 +15,8 @@ Here the same constraint is formed in generalised-force space,
     M (udot_target - udot_0) = sum_i x_i F_opt_i tau_i,
 with tau_i = -dL_i/dq (muscle moment arms, from path lengths perturbed along
 each non-root coordinate: path lengths are invariant to the root joint) and
-the few non-muscle actuators' columns from OpenSim by perturbation. The
+the few non-muscle (residual) actuators' columns in closed form, checked on the
+first frame against OpenSim's own perturbation (which is used if they differ). The
 bounded QP is solved exactly through its dual, x(lambda) = argmin over the box,
 by a damped semismooth Newton iteration (p = 2: x = clip(G^T lambda / 2)),
 and for p = 3 (AnyBody's min sum of cubed activities, seed 003) with the
@@ -235,7 +236,8 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
     Mmat = osim.Matrix()
     spans = None
     closed = _ClosedFormColumns(model, by_u, [sa[i] for i in other_idx])
-    closed_ok = None if closed.items is not None else False
+    # None: to be checked on the first frame; with no such actuators nothing to check
+    closed_ok = (None if len(other_idx) else True) if closed.items is not None else False
     start = time.perf_counter()
     for k, t in enumerate(times):
         state.setTime(float(t))
