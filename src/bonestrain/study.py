@@ -14,6 +14,17 @@
     activation_exponent = 2  # 3: min sum a^3 (fast SO)
     lowpass_hz = 6.0
     load_carriage_bw = 0.0   # > 0: load at the torso centre of mass (mass)
+    # optional: inverse kinematics from markers instead of a coordinates file
+    markers = "data:opensim-gait2392/subject01_walk1.trc"
+    setup_inverse_kinematics = "data:opensim-gait2392/subject01_Setup_IK.xml"
+    marker_gap_fill = 0      # frames of marker dropout filled (cubic); longer gaps are an error
+
+    [scale]                  # optional: scale a generic model first (its result replaces model)
+    setup = "data:opensim-gait2392/subject01_Setup_Scale.xml"
+    generic_model = "data:opensim-gait2392/gait2392_millard2012muscle.osim"
+    marker_set = "data:opensim-gait2392/gait2392_Scale_MarkerSet.xml"
+    static_markers = "data:opensim-gait2392/subject01_static.trc"
+    mass_kg = 72.6
 
 Relative paths are relative to the study file. Unknown keys are an error.
 """
@@ -28,7 +39,17 @@ from .errors import InputError
 
 MSK_KEYS = {"model", "coordinates", "external_loads", "actuators", "setup_static_optimization",
             "setup_joint_reaction", "time", "body", "joints", "so", "activation_exponent", "lowpass_hz",
-            "load_carriage_bw"}
+            "load_carriage_bw", "markers", "setup_inverse_kinematics", "marker_gap_fill"}
+SCALE_KEYS = {"setup", "generic_model", "marker_set", "static_markers", "mass_kg"}
+
+
+@dataclass(frozen=True)
+class ScaleStep:
+    setup: Path
+    generic_model: Path
+    marker_set: Path
+    static_markers: Path
+    mass_kg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -46,6 +67,10 @@ class MskStudy:
     activation_exponent: float = 2.0
     lowpass_hz: float = 6.0
     load_carriage_bw: float = 0.0
+    markers: Path | None = None
+    setup_inverse_kinematics: Path | None = None
+    marker_gap_fill: int = 0
+    scale: ScaleStep | None = None
     source: str = field(default="")
 
 
@@ -76,9 +101,19 @@ def load_msk_study(path: str | Path) -> MskStudy:
     if unknown:
         raise InputError(f"{path}: [msk] unknown key(s) {', '.join(sorted(unknown))} "
                          f"(allowed: {', '.join(sorted(MSK_KEYS))})")
-    for key in ("model", "coordinates", "external_loads", "actuators", "setup_joint_reaction", "time"):
+    for key in ("external_loads", "actuators", "setup_joint_reaction", "time"):
         if key not in m:
             raise InputError(f"{path}: [msk] {key} missing")
+    if "model" not in m and "scale" not in doc:
+        raise InputError(f"{path}: [msk] model missing (or give a [scale] table)")
+    if "coordinates" not in m and "markers" not in m:
+        raise InputError(f"{path}: [msk] coordinates missing (or give markers + setup_inverse_kinematics)")
+    if "model" in m and "scale" in doc:
+        raise InputError(f"{path}: [msk] model and a [scale] table both given; the scaled model is the model")
+    if "coordinates" in m and "markers" in m:
+        raise InputError(f"{path}: [msk] coordinates and markers both given; IK of the markers gives the coordinates")
+    if "markers" in m and "setup_inverse_kinematics" not in m:
+        raise InputError(f"{path}: [msk] markers needs setup_inverse_kinematics (the IK tasks and weights)")
     base = path.parent
     t = m["time"]
     if not (isinstance(t, list) and len(t) == 2 and t[1] > t[0]):
@@ -88,9 +123,26 @@ def load_msk_study(path: str | Path) -> MskStudy:
         raise InputError(f"{path}: [msk] so = '{so}': expected 'fast' or 'opensim'")
     if so == "opensim" and "setup_static_optimization" not in m:
         raise InputError(f"{path}: [msk] so = 'opensim' needs setup_static_optimization")
+    scale = None
+    if "scale" in doc:
+        sc = doc["scale"]
+        unknown = set(sc) - SCALE_KEYS
+        missing = SCALE_KEYS - {"mass_kg"} - set(sc)
+        if unknown or missing:
+            raise InputError(f"{path}: [scale] unknown key(s) {', '.join(sorted(unknown)) or '-'}, missing "
+                             f"{', '.join(sorted(missing)) or '-'} (allowed: {', '.join(sorted(SCALE_KEYS))})")
+        scale = ScaleStep(*(_resolve(sc[k], base, f"[scale] {k}", path)
+                            for k in ("setup", "generic_model", "marker_set", "static_markers")),
+                          mass_kg=float(sc["mass_kg"]) if "mass_kg" in sc else None)
+
+    def opt(key):
+        return _resolve(m[key], base, key, path) if key in m else None
+
     return MskStudy(
-        model=_resolve(m["model"], base, "model", path),
-        coordinates=_resolve(m["coordinates"], base, "coordinates", path),
+        model=opt("model"),
+        coordinates=opt("coordinates"),
+        markers=opt("markers"), setup_inverse_kinematics=opt("setup_inverse_kinematics"),
+        marker_gap_fill=int(m.get("marker_gap_fill", 0)), scale=scale,
         external_loads=_resolve(m["external_loads"], base, "external_loads", path),
         actuators=tuple(_resolve(a, base, "actuators", path) for a in m["actuators"]),
         setup_joint_reaction=_resolve(m["setup_joint_reaction"], base, "setup_joint_reaction", path),
@@ -119,14 +171,34 @@ def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
         work = tmp / "work"
         work.mkdir()
         osr.redirect_log(work / "opensim.log")
+        summary_extra = {}
         model = study.model
+        if study.scale is not None:
+            from .msk.kinematics import run_scale
+            progress("scaling the generic model to the static trial")
+            sc = study.scale
+            model = run_scale(sc.setup, sc.generic_model, sc.marker_set, sc.static_markers, tmp / "scale",
+                              mass_kg=sc.mass_kg)
+        t0, t1 = study.time
+        coordinates = study.coordinates
+        if study.markers is not None:
+            from .msk.kinematics import ik_marker_weights, marker_residuals, run_inverse_kinematics
+            from .msk.trc import read_trc
+            mk = read_trc(study.markers, fill_gaps=study.marker_gap_fill)
+            # IK a little beyond the window: the coordinate filter and splines need the margin
+            a, b = max(mk.time[0], t0 - 0.1), min(mk.time[-1], t1 + 0.1)
+            coordinates = run_inverse_kinematics(study.setup_inverse_kinematics, model, study.markers, a, b,
+                                                 tmp / "ik", fill_gaps=study.marker_gap_fill, progress=progress)
+            r = marker_residuals(model, study.markers, coordinates, ik_marker_weights(study.setup_inverse_kinematics))
+            summary_extra["ik_marker_rms_mm"] = {"mean": float(r.rms.mean() * 1e3), "max": float(r.rms.max() * 1e3),
+                                                 "weighted_mean": float(r.weighted_rms.mean() * 1e3),
+                                                 "worst_marker_mm": float(r.max.max() * 1e3)}
         osr.check_names(osr.load_model(model), bodies=[study.body], joints=[j for j, _ in study.joints],
                         source=f"{study.source}: model {model.name}")
         if study.load_carriage_bw > 0:
             from .msk.load_carriage import add_carried_load
             model = add_carried_load(model, work / "model_with_load.osim", study.load_carriage_bw, mode="mass")
-        t0, t1 = study.time
-        lh = bone_load_history(model, study.coordinates, study.external_loads, study.actuators, t0, t1, work,
+        lh = bone_load_history(model, coordinates, study.external_loads, study.actuators, t0, t1, work,
                                jr_setup=study.setup_joint_reaction, so_setup=study.setup_static_optimization,
                                so_method=study.so, activation_exponent=study.activation_exponent,
                                body=study.body, joints=study.joints, lowpass_hz=study.lowpass_hz,
@@ -141,6 +213,6 @@ def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
                    "peak_joint_reactions_BW": {j: float(np.linalg.norm(lh.joint_force[k], axis=1).max()
                                                     / lh.body_weight) for k, j in enumerate(lh.joint_names)},
                    "free_body_residual_max_BW": float(np.linalg.norm(res[:, :3], axis=1).max() / lh.body_weight),
-                   "study": study.source}
+                   "study": study.source, **summary_extra}
         (tmp / "loads" / "summary.json").write_text(json.dumps(summary, indent=1))
     return out

@@ -36,11 +36,12 @@ class MarkerData:
             raise InputError(f"{self.source}: no marker '{name}'") from None
 
 
-def read_trc(path: str | Path, *, fill_gaps: int = 0) -> MarkerData:
+def read_trc(path: str | Path, *, fill_gaps: int = 0, keep_gaps: bool = False) -> MarkerData:
     """Read a TRC file into metres. Missing samples (empty fields or NaN) are an
     error naming the marker and frame, unless ``fill_gaps`` > 0: gaps of up to
     that many frames are filled by cubic interpolation (longer gaps stay an
-    error) and listed in ``gap_report``."""
+    error) and listed in ``gap_report``. ``keep_gaps`` leaves them NaN (and
+    reported), for consumers that skip a missing marker as IK does."""
     path = Path(path)
     lines = read_lines(path)
     if len(lines) < 6 or not lines[0].startswith("PathFileType"):
@@ -71,6 +72,8 @@ def read_trc(path: str | Path, *, fill_gaps: int = 0) -> MarkerData:
     for k in np.flatnonzero(bad.any(axis=0)):
         runs = _runs(bad[:, k])
         report[names[k]] = [(int(a), int(b)) for a, b in runs]
+        if keep_gaps:
+            continue
         too_long = [(a, b) for a, b in runs if b - a > fill_gaps or a == 0 or b == len(t)]
         if too_long:
             a, b = too_long[0]
