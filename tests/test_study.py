@@ -90,3 +90,31 @@ def test_msk_study_from_markers_scale_ik_so_jra(data_root, tmp_path):
     r = subprocess.run([sys.executable, "-m", "bonestrain.cli", "msk", str(st), "--out", str(tmp_path / "p")],
                        capture_output=True, text=True, env=dict(os.environ), timeout=600)
     assert r.returncode == 2 and "model and a [scale] table both given" in r.stderr
+
+
+def test_drop_jump_dj1_landing_loads(data_root, tmp_path):
+    """OpenCap DJ1 through examples/dropjump_dj1.toml: first landing found from the
+    GRF, external loads and reserves generated, OpenSim SO (the patella is
+    coupled to the knee), loads on the tibia that close its free body."""
+    from pathlib import Path
+    example = Path(__file__).resolve().parents[1] / "examples" / "dropjump_dj1.toml"
+    r = subprocess.run([sys.executable, "-m", "bonestrain.cli", "msk", str(example), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, env=dict(os.environ), timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((tmp_path / "o/loads/summary.json").read_text())
+    assert s["window_s"][0] == 1.42 and 2.1 < s["window_s"][1] < 2.2  # the trial starts in contact
+    # the data README: peak total vertical GRF ~3.1 BW at the first landing
+    assert 2.9 < s["peak_vertical_grf_BW"] < 3.3 and 1.44 <= s["peak_vertical_grf_time_s"] <= 1.50
+    # the knee reaction on the tibia includes the patellar tendon's pull through
+    # the coupled patella; before the patella was posed from its coupler the
+    # free body left 1273 N (2 BW) unbalanced
+    assert s["free_body_residual_max_BW"] < 0.02
+    assert s["peak_joint_reactions_BW"]["walker_knee_r"] > s["peak_joint_reactions_BW"]["ankle_r"] > 2.0
+    assert any("tibia_r mass 0.218 kg" in w for w in s["warnings"])
+    # fast SO refuses a constrained model with a clear one-line error
+    st = tmp_path / "fast.toml"
+    st.write_text(example.read_text().replace('so = "opensim"', 'so = "fast"'))
+    r = subprocess.run([sys.executable, "-m", "bonestrain.cli", "msk", str(st), "--out", str(tmp_path / "p")],
+                       capture_output=True, text=True, env=dict(os.environ), timeout=600)
+    err = [l for l in r.stderr.splitlines() if l.startswith("bonestrain: error")]
+    assert r.returncode == 2 and len(err) == 1 and "kinematic constraints" in err[0] and not (tmp_path / "p").exists()

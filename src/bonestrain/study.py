@@ -18,6 +18,11 @@
     markers = "data:opensim-gait2392/subject01_walk1.trc"
     setup_inverse_kinematics = "data:opensim-gait2392/subject01_Setup_IK.xml"
     marker_gap_fill = 0      # frames of marker dropout filled (cubic); longer gaps are an error
+    # optional: external loads built from a GRF file (OpenCap layout) instead of an XML
+    grf = "data:opencap-dropjump/DJ1_grf.mot"
+    grf_bodies = {ground_force_calcn_r = "calcn_r", ground_force_calcn_l = "calcn_l"}
+    # actuators = "generate": residuals on the pelvis, reserves on every other coordinate
+    # time = "first_contact": the first ground contact of the summed vertical GRF (a landing)
 
     [scale]                  # optional: scale a generic model first (its result replaces model)
     setup = "data:opensim-gait2392/subject01_Setup_Scale.xml"
@@ -39,7 +44,7 @@ from .errors import InputError
 
 MSK_KEYS = {"model", "coordinates", "external_loads", "actuators", "setup_static_optimization",
             "setup_joint_reaction", "time", "body", "joints", "so", "activation_exponent", "lowpass_hz",
-            "load_carriage_bw", "markers", "setup_inverse_kinematics", "marker_gap_fill"}
+            "load_carriage_bw", "markers", "setup_inverse_kinematics", "marker_gap_fill", "grf", "grf_bodies"}
 SCALE_KEYS = {"setup", "generic_model", "marker_set", "static_markers", "mass_kg"}
 
 
@@ -54,9 +59,9 @@ class ScaleStep:
 
 @dataclass(frozen=True)
 class MskStudy:
-    model: Path
-    coordinates: Path
-    external_loads: Path
+    model: Path | None
+    coordinates: Path | None
+    external_loads: Path | None
     actuators: tuple[Path, ...]
     setup_joint_reaction: Path
     time: tuple[float, float]
@@ -71,6 +76,10 @@ class MskStudy:
     setup_inverse_kinematics: Path | None = None
     marker_gap_fill: int = 0
     scale: ScaleStep | None = None
+    grf: Path | None = None
+    grf_bodies: tuple[tuple[str, str], ...] = ()
+    generate_actuators: bool = False
+    window: str = ""  # "first_contact": time found from the GRF
     source: str = field(default="")
 
 
@@ -101,9 +110,13 @@ def load_msk_study(path: str | Path) -> MskStudy:
     if unknown:
         raise InputError(f"{path}: [msk] unknown key(s) {', '.join(sorted(unknown))} "
                          f"(allowed: {', '.join(sorted(MSK_KEYS))})")
-    for key in ("external_loads", "actuators", "setup_joint_reaction", "time"):
+    for key in ("actuators", "setup_joint_reaction", "time"):
         if key not in m:
             raise InputError(f"{path}: [msk] {key} missing")
+    if ("external_loads" in m) == ("grf" in m):
+        raise InputError(f"{path}: [msk] give exactly one of external_loads (an OpenSim XML) or grf + grf_bodies")
+    if "grf" in m and not (isinstance(m.get("grf_bodies"), dict) and m["grf_bodies"]):
+        raise InputError(f"{path}: [msk] grf needs grf_bodies = {{column prefix = body}}")
     if "model" not in m and "scale" not in doc:
         raise InputError(f"{path}: [msk] model missing (or give a [scale] table)")
     if "coordinates" not in m and "markers" not in m:
@@ -116,8 +129,17 @@ def load_msk_study(path: str | Path) -> MskStudy:
         raise InputError(f"{path}: [msk] markers needs setup_inverse_kinematics (the IK tasks and weights)")
     base = path.parent
     t = m["time"]
-    if not (isinstance(t, list) and len(t) == 2 and t[1] > t[0]):
-        raise InputError(f"{path}: [msk] time must be [start, end] with end > start, got {t!r}")
+    window = ""
+    if t == "first_contact":
+        if "grf" not in m:
+            raise InputError(f"{path}: [msk] time = 'first_contact' needs grf (the contact is found from it)")
+        window, t = t, [0.0, 1.0]  # found when the study runs
+    elif not (isinstance(t, list) and len(t) == 2 and t[1] > t[0]):
+        raise InputError(f"{path}: [msk] time must be [start, end] with end > start or 'first_contact', got {t!r}")
+    acts = m["actuators"]
+    generate = acts == "generate"
+    if not generate and not isinstance(acts, list):
+        raise InputError(f"{path}: [msk] actuators must be a list of ForceSet files or 'generate', got {acts!r}")
     so = m.get("so", "fast")
     if so not in ("fast", "opensim"):
         raise InputError(f"{path}: [msk] so = '{so}': expected 'fast' or 'opensim'")
@@ -143,8 +165,10 @@ def load_msk_study(path: str | Path) -> MskStudy:
         coordinates=opt("coordinates"),
         markers=opt("markers"), setup_inverse_kinematics=opt("setup_inverse_kinematics"),
         marker_gap_fill=int(m.get("marker_gap_fill", 0)), scale=scale,
-        external_loads=_resolve(m["external_loads"], base, "external_loads", path),
-        actuators=tuple(_resolve(a, base, "actuators", path) for a in m["actuators"]),
+        external_loads=opt("external_loads"), grf=opt("grf"),
+        grf_bodies=tuple((str(k), str(v)) for k, v in m.get("grf_bodies", {}).items()),
+        generate_actuators=generate, window=window,
+        actuators=() if generate else tuple(_resolve(a, base, "actuators", path) for a in acts),
         setup_joint_reaction=_resolve(m["setup_joint_reaction"], base, "setup_joint_reaction", path),
         setup_static_optimization=(_resolve(m["setup_static_optimization"], base, "setup_static_optimization", path)
                                    if "setup_static_optimization" in m else None),
@@ -180,6 +204,28 @@ def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
             model = run_scale(sc.setup, sc.generic_model, sc.marker_set, sc.static_markers, tmp / "scale",
                               mass_kg=sc.mass_kg)
         t0, t1 = study.time
+        external_loads, actuators = study.external_loads, study.actuators
+        if study.grf is not None:
+            from .msk.events import contact_events
+            from .msk.setup_files import write_external_loads
+            from .msk.storage import read_storage
+            external_loads = write_external_loads(work / "external_loads.xml", study.grf, dict(study.grf_bodies))
+            g = read_storage(study.grf)
+            fy = sum(g.column(f"{prefix}_vy") for prefix, _ in study.grf_bodies)
+            summary_extra["peak_vertical_grf_BW"] = None  # filled once the body weight is known
+            if study.window == "first_contact":
+                on, off = contact_events(g.time, fy, source=str(study.grf))
+                if len(off) == 0 or (len(on) and off[0] < on[0]):
+                    # the trial starts in contact: the contact is from the first sample
+                    on = np.r_[g.time[0], on]
+                if len(off) == 0:
+                    raise InputError(f"{study.grf}: no end of the first ground contact found")
+                t0, t1 = float(on[0]), float(off[off > on[0]][0])
+                progress(f"first contact {t0:.3f}-{t1:.3f} s (summed vertical GRF > 20 N)")
+            summary_extra["window_s"] = [t0, t1]
+        if study.generate_actuators:
+            from .msk.setup_files import write_reserve_actuators
+            actuators = (write_reserve_actuators(work / "reserve_actuators.xml", model),)
         coordinates = study.coordinates
         if study.markers is not None:
             from .msk.kinematics import ik_marker_weights, marker_residuals, run_inverse_kinematics
@@ -198,7 +244,7 @@ def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
         if study.load_carriage_bw > 0:
             from .msk.load_carriage import add_carried_load
             model = add_carried_load(model, work / "model_with_load.osim", study.load_carriage_bw, mode="mass")
-        lh = bone_load_history(model, coordinates, study.external_loads, study.actuators, t0, t1, work,
+        lh = bone_load_history(model, coordinates, external_loads, actuators, t0, t1, work,
                                jr_setup=study.setup_joint_reaction, so_setup=study.setup_static_optimization,
                                so_method=study.so, activation_exponent=study.activation_exponent,
                                body=study.body, joints=study.joints, lowpass_hz=study.lowpass_hz,
@@ -209,6 +255,15 @@ def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
         figure_reactions(tmp / "loads" / "load_history.png", lh,
                          {"right_heel_strike_s": t[0], "next_right_heel_strike_s": t[-1]})
         res = lh.free_body_residual()
+        from .msk.loads import segment_mass_check
+        warn = segment_mass_check(lh.body, lh.mass, lh.body_weight / 9.80665)
+        if warn:
+            progress(f"warning: {warn}")
+            summary_extra["warnings"] = [warn]
+        if study.grf is not None:
+            keep = (g.time >= t0 - 1e-9) & (g.time <= t1 + 1e-9)
+            summary_extra["peak_vertical_grf_BW"] = float(fy[keep].max() / lh.body_weight)
+            summary_extra["peak_vertical_grf_time_s"] = float(g.time[keep][np.argmax(fy[keep])])
         summary = {"body": lh.body, "frames": int(len(t)),
                    "peak_joint_reactions_BW": {j: float(np.linalg.norm(lh.joint_force[k], axis=1).max()
                                                     / lh.body_weight) for k, j in enumerate(lh.joint_names)},

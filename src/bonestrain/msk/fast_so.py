@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, ModelError
 from .opensim_run import coordinate_splines
 from .storage import Storage
 
@@ -188,6 +188,14 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
             model.addForce(fs.get(i).clone())
     model.addModelComponent(osim.ExternalLoads(str(external_loads_path), True))
     state = model.initSystem()
+    cons = model.getConstraintSet()
+    enforced = [cons.get(i).getName() for i in range(cons.getSize()) if cons.get(i).get_isEnforced()]
+    if enforced:
+        # moment arms here are partial derivatives over independent coordinates
+        # and the dynamics carry no constraint forces: a constrained model
+        # (a patella coupled to the knee) needs OpenSim's own SO
+        raise ModelError(f"{model_path}: fast static optimisation does not handle kinematic constraints "
+                         f"({', '.join(enforced)}); use so = 'opensim'")
     sto, splines = coordinate_splines(model, coordinates_path, lowpass_hz)
     cs = model.getCoordinateSet()
     coords = [cs.get(i) for i in range(cs.getSize())]

@@ -171,7 +171,7 @@ def extract_load_history(model_path, coordinates_path, so_forces, joint_reaction
     """
     import opensim as osim
 
-    from .opensim_run import check_names, coordinate_splines, load_model
+    from .opensim_run import apply_couplers, check_names, coordinate_couplers, coordinate_splines, load_model
 
     model = load_model(model_path)
     check_names(model, bodies=[body], joints=[j for j, _ in joints], source=str(model_path))
@@ -184,6 +184,7 @@ def extract_load_history(model_path, coordinates_path, so_forces, joint_reaction
     coords = model.getCoordinateSet()
     names_in_file = {splines.get(i).getName(): i for i in range(splines.getSize())}
     cidx = [(coords.get(i), names_in_file.get(coords.get(i).getName())) for i in range(coords.getSize())]
+    couplers = coordinate_couplers(model)
 
     def set_state(t, vel=True):
         for c, k in cidx:
@@ -194,6 +195,7 @@ def extract_load_history(model_path, coordinates_path, so_forces, joint_reaction
                 d = osim.StdVectorInt()
                 d.append(0)
                 c.setSpeedValue(state, splines.get(k).calcDerivative(d, osim.Vector(1, t)))
+        apply_couplers(state, couplers, speeds=vel)
         model.realizeVelocity(state) if vel else model.realizePosition(state)
 
     times = np.asarray(so_forces.time)
@@ -309,3 +311,25 @@ def extract_load_history(model_path, coordinates_path, so_forces, joint_reaction
         meta={"model": str(model_path), "coordinates": str(coordinates_path),
               "joint_sides": {j: s for j, s in joints},
               "lowpass_hz": lowpass_hz, "total_mass_kg": total_mass})
+
+
+# Segment mass as a fraction of body mass, de Leva (1996) J Biomech 29:1223,
+# Table 4 (male, female): OpenSim's tibia body is the shank (tibia + fibula),
+# its femur body the thigh.
+SEGMENT_MASS_FRACTION = {"tibia": (0.0433, 0.0481), "femur": (0.1416, 0.1478), "calcn": (0.0137, 0.0129)}
+
+
+def segment_mass_check(body: str, mass_kg: float, body_mass_kg: float, *, factor: float = 2.0) -> str | None:
+    """A warning if ``body``'s mass is more than ``factor`` away from de Leva's
+    fraction of body mass (either sex), else None. Catches models whose mass
+    optimisation went astray (OpenCap's DJ1 tibia_r: 0.22 kg of 62.6 kg), for
+    which the inertial part of the bone's loads is unreliable."""
+    key = next((k for k in SEGMENT_MASS_FRACTION if body.startswith(k)), None)
+    if key is None or body_mass_kg <= 0:
+        return None
+    lo, hi = (min(SEGMENT_MASS_FRACTION[key]) * body_mass_kg, max(SEGMENT_MASS_FRACTION[key]) * body_mass_kg)
+    if lo / factor <= mass_kg <= hi * factor:
+        return None
+    return (f"{body} mass {mass_kg:.3g} kg is {100 * mass_kg / body_mass_kg:.2f} % of body mass; de Leva (1996) "
+            f"gives {100 * lo / body_mass_kg:.2f}-{100 * hi / body_mass_kg:.2f} % for this segment: the inertial "
+            f"loads (m g, m a) of this bone are unreliable")

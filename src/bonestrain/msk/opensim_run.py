@@ -219,3 +219,40 @@ def check_names(model, *, bodies=(), muscles=(), joints=(), source="model") -> N
             if n not in have:
                 raise ModelError(f"{source}: {kind} '{n}' is not in the model "
                                  f"({len(have)} {kind}s, e.g. {', '.join(sorted(have)[:5])})")
+
+
+def coordinate_couplers(model):
+    """The model's enabled CoordinateCouplerConstraints as (dependent coordinate,
+    function, independent coordinates). Motion files from IK carry only the
+    independent coordinates (OpenCap's knee_angle_r, not the patella's
+    knee_angle_r_beta); a state set from such a file must have its dependents
+    computed, or the patella sits at its default pose."""
+    osim = _osim()
+    out = []
+    cset, coords = model.getConstraintSet(), model.getCoordinateSet()
+    for i in range(cset.getSize()):
+        c = osim.CoordinateCouplerConstraint.safeDownCast(cset.get(i))
+        if c is None or not c.get_isEnforced():
+            continue
+        names = c.getIndependentCoordinateNames()
+        indep = [coords.get(names.get(k)) for k in range(names.getSize())]
+        out.append((coords.get(c.getDependentCoordinateName()), c.getFunction(), indep))
+    return out
+
+
+def apply_couplers(state, couplers, *, speeds: bool = True) -> None:
+    """Set each coupled (dependent) coordinate from its independents:
+    q_d = f(q_i) and, with ``speeds``, u_d = sum_i df/dq_i u_i."""
+    osim = _osim()
+    for dep, fn, indep in couplers:
+        x = osim.Vector(len(indep), 0.0)
+        for k, c in enumerate(indep):
+            x.set(k, c.getValue(state))
+        dep.setValue(state, fn.calcValue(x), False)
+        if speeds:
+            u = 0.0
+            for k, c in enumerate(indep):
+                d = osim.StdVectorInt()
+                d.append(k)
+                u += fn.calcDerivative(d, x) * c.getSpeedValue(state)
+            dep.setSpeedValue(state, u)
