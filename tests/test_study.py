@@ -118,3 +118,35 @@ def test_drop_jump_dj1_landing_loads(data_root, tmp_path):
                        capture_output=True, text=True, env=dict(os.environ), timeout=600)
     err = [l for l in r.stderr.splitlines() if l.startswith("bonestrain: error")]
     assert r.returncode == 2 and len(err) == 1 and "kinematic constraints" in err[0] and not (tmp_path / "p").exists()
+
+
+def test_msk_study_cmc_route(data_root, tmp_path):
+    """Computed muscle control over a short stance window: it tracks the IK
+    (position errors small) and its muscle forces give a knee reaction of the
+    same size as static optimisation's."""
+    cmc = tmp_path / "cmc"
+    cmc.mkdir()
+    st = cmc / "study.toml"
+    st.write_text(STUDY.replace('time = [1.0, 1.1]', 'time = [1.0, 1.08]')
+                  .replace("gait2392_SO_Residual_Actuators.xml", "gait2392_CMC_Actuators.xml")
+                  .format(extra='so = "cmc"\nsetup_cmc = "data:opensim-gait2392/subject01_Setup_CMC.xml"'))
+    r = subprocess.run([sys.executable, "-m", "bonestrain.cli", "msk", str(st), "--out", str(cmc / "o")],
+                       capture_output=True, text=True, env=dict(os.environ), timeout=900)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((cmc / "o/loads/summary.json").read_text())
+    from bonestrain.msk.storage import read_storage
+    import numpy as np
+    perr = read_storage(cmc / "o/work/cmc/cmc_pErr.sto")
+    # the joints CMC tracks (gait2392_CMC_Tasks) within 1 degree
+    rot = [perr.labels.index(f"{j}_{side}") for j in ("hip_flexion", "knee_angle", "ankle_angle") for side in "rl"]
+    assert np.degrees(np.abs(perr.data[:, rot])).max() < 1.0
+    assert s["free_body_residual_max_BW"] < 0.02
+    so = tmp_path / "so"
+    so.mkdir()
+    r = _run(so)
+    assert r.returncode == 0
+    s_so = json.loads((so / "o/loads/summary.json").read_text())
+    # SO over [1.0, 1.1] s, CMC over its own recorded part of [1.0, 1.08] s: the
+    # same size of knee load (CMC adds activation dynamics and co-contraction)
+    k_cmc, k_so = s["peak_joint_reactions_BW"]["knee_r"], s_so["peak_joint_reactions_BW"]["knee_r"]
+    assert 0.6 * k_so < k_cmc < 1.6 * k_so

@@ -10,7 +10,9 @@
     time = [0.618, 1.852]
     body = "tibia_r"
     joints = [["knee_r", "child"], ["ankle_r", "parent"]]
-    so = "fast"              # or "opensim"
+    so = "fast"              # or "opensim", or "cmc" (computed muscle control; needs setup_cmc and
+                             # the CMC actuators, gait2392_CMC_Actuators.xml, as actuators)
+    setup_cmc = "data:opensim-gait2392/subject01_Setup_CMC.xml"
     activation_exponent = 2  # 3: min sum a^3 (fast SO)
     lowpass_hz = 6.0
     load_carriage_bw = 0.0   # > 0: load at the torso centre of mass (mass)
@@ -44,7 +46,7 @@ from .errors import InputError
 
 MSK_KEYS = {"model", "coordinates", "external_loads", "actuators", "setup_static_optimization",
             "setup_joint_reaction", "time", "body", "joints", "so", "activation_exponent", "lowpass_hz",
-            "load_carriage_bw", "markers", "setup_inverse_kinematics", "marker_gap_fill", "grf", "grf_bodies"}
+            "load_carriage_bw", "markers", "setup_inverse_kinematics", "marker_gap_fill", "grf", "grf_bodies", "setup_cmc"}
 SCALE_KEYS = {"setup", "generic_model", "marker_set", "static_markers", "mass_kg"}
 
 
@@ -66,6 +68,7 @@ class MskStudy:
     setup_joint_reaction: Path
     time: tuple[float, float]
     setup_static_optimization: Path | None = None
+    setup_cmc: Path | None = None
     body: str = "tibia_r"
     joints: tuple[tuple[str, str], ...] = (("knee_r", "child"), ("ankle_r", "parent"))
     so: str = "fast"
@@ -141,8 +144,10 @@ def load_msk_study(path: str | Path) -> MskStudy:
     if not generate and not isinstance(acts, list):
         raise InputError(f"{path}: [msk] actuators must be a list of ForceSet files or 'generate', got {acts!r}")
     so = m.get("so", "fast")
-    if so not in ("fast", "opensim"):
-        raise InputError(f"{path}: [msk] so = '{so}': expected 'fast' or 'opensim'")
+    if so not in ("fast", "opensim", "cmc"):
+        raise InputError(f"{path}: [msk] so = '{so}': expected 'fast', 'opensim' or 'cmc'")
+    if so == "cmc" and "setup_cmc" not in m:
+        raise InputError(f"{path}: [msk] so = 'cmc' needs setup_cmc (tasks and control constraints)")
     if so == "opensim" and "setup_static_optimization" not in m:
         raise InputError(f"{path}: [msk] so = 'opensim' needs setup_static_optimization")
     scale = None
@@ -163,7 +168,7 @@ def load_msk_study(path: str | Path) -> MskStudy:
     return MskStudy(
         model=opt("model"),
         coordinates=opt("coordinates"),
-        markers=opt("markers"), setup_inverse_kinematics=opt("setup_inverse_kinematics"),
+        setup_cmc=opt("setup_cmc"), markers=opt("markers"), setup_inverse_kinematics=opt("setup_inverse_kinematics"),
         marker_gap_fill=int(m.get("marker_gap_fill", 0)), scale=scale,
         external_loads=opt("external_loads"), grf=opt("grf"),
         grf_bodies=tuple((str(k), str(v)) for k, v in m.get("grf_bodies", {}).items()),
@@ -246,6 +251,7 @@ def run_msk_study(study: MskStudy, out: Path, progress=print) -> Path:
             model = add_carried_load(model, work / "model_with_load.osim", study.load_carriage_bw, mode="mass")
         lh = bone_load_history(model, coordinates, external_loads, actuators, t0, t1, work,
                                jr_setup=study.setup_joint_reaction, so_setup=study.setup_static_optimization,
+                               cmc_setup=study.setup_cmc,
                                so_method=study.so, activation_exponent=study.activation_exponent,
                                body=study.body, joints=study.joints, lowpass_hz=study.lowpass_hz,
                                progress=progress)

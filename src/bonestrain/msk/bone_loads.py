@@ -11,12 +11,17 @@ from .loads import LoadHistory, extract_load_history
 from .storage import read_storage, write_storage
 
 
+CMC_LEAD_S, CMC_TAIL_S = 0.05, 0.02
+
+
 def bone_load_history(model, coordinates, external_loads, actuators, t0: float, t1: float, work: Path, *,
-                      jr_setup, so_setup=None, so_method: str = "fast", activation_exponent: float = 2.0,
+                      jr_setup, so_setup=None, so_method: str = "fast", cmc_setup=None, activation_exponent: float = 2.0,
                       body: str = "tibia_r", joints=(("knee_r", "child"), ("ankle_r", "parent")),
                       muscles=None, lowpass_hz: float = 6.0, progress=None) -> LoadHistory:
-    """SO over [t0, t1] -> JRA of ``joints`` on ``body`` -> LoadHistory.
-    ``joints``: (joint, 'child' | 'parent') with the body on that side."""
+    """Muscle forces over [t0, t1] (``so_method``: 'fast' or 'opensim' static
+    optimisation, or 'cmc': OpenSim's computed muscle control, whose own
+    kinematics then drive the rest) -> JRA of ``joints`` on ``body`` ->
+    LoadHistory. ``joints``: (joint, 'child' | 'parent') with the body on that side."""
     say = progress or (lambda msg: None)
     work = Path(work)
     (work / "so").mkdir(parents=True, exist_ok=True)
@@ -37,8 +42,23 @@ def bone_load_history(model, coordinates, external_loads, actuators, t0: float, 
             f"{r.max_constraint_violation:.1e}")
         write_storage(forces_file, r.forces.time, r.forces.data, r.forces.labels, name="fast_so_forces")
         so = read_storage(forces_file)  # exactly what the JRA reads
+    elif so_method == "cmc":
+        if cmc_setup is None:
+            raise InputError("so_method 'cmc' needs the CMC setup file (tasks, control constraints)")
+        say("OpenSim computed muscle control (forward dynamics, tracking the kinematics)")
+        # CMC records nothing for its first control windows, and splines of its
+        # output are poor at the ends: run it with margins, keep [t0, t1]
+        forces_file, coordinates = osr.run_cmc(cmc_setup, model, coordinates, external_loads, actuators,
+                                               t0 - CMC_LEAD_S, t1 + CMC_TAIL_S, work / "cmc",
+                                               lowpass_hz=lowpass_hz, progress=progress)
+        so = read_storage(forces_file)
+        # as OpenSim's analyses (the JRA next): from the last sample at or before t0
+        t0 = float(so.time[so.time <= t0 + 1e-9].max())
+        so = so.window(t0, t1)
+        # CMC's kinematics are already what the forces produce: no further filtering
+        lowpass_hz = -1.0
     else:
-        raise InputError(f"so_method '{so_method}' unknown (have 'fast', 'opensim')")
+        raise InputError(f"so_method '{so_method}' unknown (have 'fast', 'opensim', 'cmc')")
     say(f"{len(so.time)} frames; OpenSim joint reaction analysis")
     jr = osr.run_joint_reaction(jr_setup, model, coordinates, external_loads, actuators, forces_file,
                                 [(j, s, body) for j, s in joints], t0, t1, work / "jr", lowpass_hz=lowpass_hz)

@@ -14,7 +14,9 @@ import time
 from pathlib import Path
 
 from ..errors import InputError, ModelError
-from .storage import Storage, read_storage
+import numpy as np
+
+from .storage import Storage, read_storage, write_storage
 
 
 def _osim():
@@ -256,3 +258,73 @@ def apply_couplers(state, couplers, *, speeds: bool = True) -> None:
                 d.append(k)
                 u += fn.calcDerivative(d, x) * c.getSpeedValue(state)
             dep.setSpeedValue(state, u)
+
+
+def run_cmc(setup_xml, model_path, coordinates_path, external_loads_path, force_set_files, t0: float, t1: float,
+            out_dir, *, lowpass_hz: float = 6.0, resample_hz: float = 200.0,
+            progress=None) -> tuple[Path, Path]:
+    """OpenSim's Computed Muscle Control (Thelen & Anderson 2006): forward
+    dynamics of the musculoskeletal model, muscle excitations found every
+    ``cmc_time_window`` by a static-optimisation-like problem that makes the
+    model track the desired kinematics through PD feedback; the closed-loop,
+    activation-dynamics-aware counterpart of SO and of LifeMOD's PID muscles
+    (seeds 000, 001). The setup supplies tasks, control constraints and
+    settings (files it names relative to itself are resolved there); the
+    model, kinematics, loads and window are ours. Every analysis records every
+    integration step. Returns (actuator forces .sto, CMC kinematics .sto)."""
+    osim = _osim()
+    setup_xml = Path(setup_xml).resolve()
+    out_dir = Path(out_dir).resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tool = osim.CMCTool(str(setup_xml), False)
+    tool.setName("cmc")
+    tool.setModelFilename(str(Path(model_path).resolve()))
+    fs = osim.ArrayStr()
+    for f in force_set_files:
+        fs.append(str(Path(f).resolve()))
+    tool.setForceSetFiles(fs)
+    tool.setReplaceForceSet(False)
+    tool.setResultsDir(str(out_dir))
+    tool.setInitialTime(t0)
+    tool.setFinalTime(t1)
+    tool.setDesiredKinematicsFileName(str(Path(coordinates_path).resolve()))
+    tool.setLowpassCutoffFrequency(lowpass_hz)
+    tool.setExternalLoadsFileName(str(Path(external_loads_path).resolve()))
+    for getter, setter in (("getTaskSetFileName", "setTaskSetFileName"),
+                           ("getConstraintsFileName", "setConstraintsFileName")):
+        name = getattr(tool, getter)().strip()
+        if name:
+            p = (setup_xml.parent / name).resolve()
+            if not p.is_file():
+                raise InputError(f"{setup_xml}: CMC names '{name}', not found beside the setup")
+            getattr(tool, setter)(str(p))
+    analyses = tool.getAnalysisSet()
+    for i in range(analyses.getSize()):
+        analyses.get(i).setStepInterval(1)
+    setup = out_dir / "setup_cmc.xml"
+    tool.printToXML(str(setup))
+    start = time.perf_counter()
+    with _cwd(out_dir):
+        ok = osim.CMCTool(str(setup), True).run()
+    if not ok:
+        raise InputError(f"{coordinates_path}: OpenSim CMC failed (setup {setup})")
+    if progress:
+        progress(f"computed muscle control {t0:.3f}-{t1:.3f} s: {time.perf_counter() - start:.1f} s")
+    # CMC records at every integration step: irregular, down to 1e-6 s apart
+    # and repeated at control-window boundaries, which the splines of the later
+    # analyses turn into spikes of acceleration. Its kinematics and forces are
+    # resampled onto a uniform grid of ``resample_hz`` (linear interpolation
+    # between steps of at most the integrator's step, here < 1 ms).
+    grid = None
+    out = []
+    for name in ("cmc_Kinematics_q.sto", "cmc_Actuation_force.sto"):
+        sto = read_storage(out_dir / name)
+        keep = np.r_[np.diff(sto.time) > 1e-9, True]
+        t, d = sto.time[keep], sto.data[keep]
+        if grid is None:
+            grid = np.arange(np.ceil(t[0] * resample_hz), np.floor(t[-1] * resample_hz) + 1) / resample_hz
+        out.append((grid, np.column_stack([np.interp(grid, t, c) for c in d.T]), sto.labels, sto.in_degrees))
+    (tq, dq, lq, deg), (tf, df, lf, _) = out
+    forces = write_storage(out_dir / "cmc_forces.sto", tf, df, lf, name="cmc_forces")
+    kin = write_storage(out_dir / "cmc_coordinates.sto", tq, dq, lq, name="cmc_coordinates", in_degrees=deg)
+    return forces, kin
