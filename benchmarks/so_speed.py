@@ -60,6 +60,17 @@ def main() -> None:
     r2 = np.array([r[3] for r in rows])
     print(f"muscles > 50 N: RMS/own peak median {100 * np.median(r1):.2f}%, max {100 * r1.max():.2f}%; "
           f"all muscles RMS/largest peak max {100 * r2.max():.3f}%")
+    # a long trial: the cycle at 1 kHz (as the RRA kinematics of walk1), one
+    # process against all cores; OpenSim's cost extrapolated from its per-frame time
+    dense = np.arange(t0, t1, 1e-3)
+    per_os = t_os / len(ref.time)
+    for workers in (1, None):
+        t = time.perf_counter()
+        r = fast_static_optimization(*common, t0, t1, times=dense, workers=workers, log_path=work / "w.log")
+        wall = time.perf_counter() - t
+        print(f"{len(dense)} frames (1 kHz), workers={workers or 'auto'}: {wall:.1f} s, "
+              f"{1e3 * wall / len(dense):.1f} ms per frame; OpenSim at {1e3 * per_os:.0f} ms per frame would take "
+              f"{per_os * len(dense):.0f} s: speed-up {per_os * len(dense) / wall:.1f}x")
 
 
 if __name__ == "__main__":

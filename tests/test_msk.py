@@ -151,7 +151,7 @@ def read_storage_activation(so, r, label):
     return so.column(label) / fopt
 
 
-def test_fast_so_matches_opensim_so(data_root, short_load_history):
+def test_fast_so_matches_opensim_so(data_root, short_load_history, tmp_path):
     """Same model, kinematics, loads and actuators: our SO reproduces OpenSim's
     (min sum a^2): every muscle within 0.2% RMS of the largest muscle force,
     muscles above 100 N within 1% of their own peak. Where the two differ it is
@@ -174,6 +174,14 @@ def test_fast_so_matches_opensim_so(data_root, short_load_history):
             assert rms < 0.01 * np.abs(b).max(), (m, rms / np.abs(b).max())
     ref_x = np.column_stack([read_storage_activation(so, r, l) for l in r.forces.labels])
     assert ((r.activations.data ** 2).sum(axis=1) <= (ref_x ** 2).sum(axis=1) + 1e-6).all()
+    # frames split over two processes give the same answer as one (to the QP's
+    # tolerance: a block's first frame starts its dual Newton cold, not warm)
+    par = fast_static_optimization(d / "subject01_simbody_adjusted.osim", d / "subject01_walk1_ik.mot",
+                                   d / "subject01_walk1_grf.xml", [d / "gait2392_SO_Residual_Actuators.xml"],
+                                   so.time[0], so.time[-1], times=so.time, workers=2,
+                                   log_path=tmp_path / "workers.log")
+    assert np.array_equal(par.forces.time, r.forces.time)
+    np.testing.assert_allclose(par.forces.data, r.forces.data, rtol=0, atol=1e-6 * np.abs(r.forces.data).max())
 
 
 def test_load_table_round_trip_and_errors(short_load_history, tmp_path):

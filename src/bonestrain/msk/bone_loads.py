@@ -37,7 +37,8 @@ def bone_load_history(model, coordinates, external_loads, actuators, t0: float, 
         from .fast_so import fast_static_optimization
         say("static optimisation (OpenSim's formulation, exact bounded QP)")
         r = fast_static_optimization(model, coordinates, external_loads, actuators, t0, t1, lowpass_hz=lowpass_hz,
-                                     activation_exponent=activation_exponent, progress=progress)
+                                     activation_exponent=activation_exponent, progress=progress,
+                                     log_path=work / "so" / "opensim_workers.log")
         say(f"{r.seconds_per_frame * 1e3:.0f} ms per frame, max constraint violation "
             f"{r.max_constraint_violation:.1e}")
         write_storage(forces_file, r.forces.time, r.forces.data, r.forces.labels, name="fast_so_forces")

@@ -174,11 +174,35 @@ class FastSOResult:
     closed_form_residuals: bool = False  # residual columns in closed form (checked on frame 1)
 
 
+# Frames per worker below which a second process costs more (its start, OpenSim
+# import and model load: ~1.5 s here) than it saves (~13 ms per frame)
+PARALLEL_MIN_FRAMES = 200
+
+
 def fast_static_optimization(model_path, coordinates_path, external_loads_path, force_set_files, t0, t1, *,
                              lowpass_hz: float = 6.0, activation_exponent: float = 2.0, times=None,
-                             progress=None) -> FastSOResult:
+                             progress=None, workers: int | None = None, log_path=None) -> FastSOResult:
     """Static optimisation over the frames of the coordinates file in [t0, t1]
-    (or at ``times``), with OpenSim's model, external loads and actuator set."""
+    (or at ``times``), with OpenSim's model, external loads and actuator set.
+
+    Frames are independent: with ``workers`` > 1 (default: the CPU count when
+    there are at least ``PARALLEL_MIN_FRAMES`` frames per worker) they are
+    split into contiguous blocks solved in separate processes, each with its
+    own model; ``log_path`` is where those processes send OpenSim's log."""
+    import os
+
+    if times is None:
+        from .storage import read_storage
+        tt = read_storage(coordinates_path).time
+        # as OpenSim's analyses: from the last sample at or before t0
+        first = tt[tt <= t0 + 1e-9].max() if (tt <= t0 + 1e-9).any() else tt[0]
+        times = tt[(tt >= first - 1e-9) & (tt <= t1 + 1e-9)]
+    times = np.asarray(times, float)
+    if workers is None:
+        workers = min(os.cpu_count() or 1, len(times) // PARALLEL_MIN_FRAMES)
+    if workers > 1:
+        return _parallel(model_path, coordinates_path, external_loads_path, force_set_files, t0, t1, times,
+                         lowpass_hz, activation_exponent, workers, log_path, progress)
     import opensim as osim
 
     model = osim.Model(str(model_path))
@@ -224,12 +248,6 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
     for a in sa:
         a.overrideActuation(state, True)
         a.setOverrideActuation(state, 0.0)
-    if times is None:
-        tt = np.array([sto.getStateVector(k).getTime() for k in range(sto.getSize())])
-        # as OpenSim's analyses: from the last sample at or before t0
-        first = tt[tt <= t0 + 1e-9].max() if (tt <= t0 + 1e-9).any() else tt[0]
-        times = tt[(tt >= first - 1e-9) & (tt <= t1 + 1e-9)]
-    times = np.asarray(times, float)
     d1, d2 = osim.StdVectorInt(), osim.StdVectorInt()
     d1.append(0)
     d2.append(0)
@@ -305,3 +323,38 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
     return FastSOResult(Storage(times, F, labels, {}, "fast_so_force", "fast SO"),
                         Storage(times, X, labels, {}, "fast_so_activation", "fast SO"), per, viol, its,
                         bool(closed_ok))
+
+
+def _worker(args):
+    (model_path, coordinates_path, external_loads_path, force_set_files, t0, t1, times, lowpass_hz, p,
+     log_path) = args
+    from .opensim_run import redirect_log
+    redirect_log(log_path)  # before any model is loaded (the data folder may be read-only)
+    return fast_static_optimization(model_path, coordinates_path, external_loads_path, force_set_files, t0, t1,
+                                    lowpass_hz=lowpass_hz, activation_exponent=p, times=times, workers=1)
+
+
+def _parallel(model_path, coordinates_path, external_loads_path, force_set_files, t0, t1, times, lowpass_hz, p,
+              workers, log_path, progress) -> FastSOResult:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    blocks = np.array_split(times, workers)
+    if progress:
+        progress(f"fast SO: {len(times)} frames in {workers} processes")
+    start = time.perf_counter()
+    args = [(str(model_path), str(coordinates_path), str(external_loads_path), [str(f) for f in force_set_files],
+             t0, t1, b, lowpass_hz, p, None if log_path is None else str(log_path)) for b in blocks]
+    # spawn: OpenSim's native state is not fork-safe
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+        parts = list(ex.map(_worker, args))
+    wall = time.perf_counter() - start
+    f0, a0 = parts[0].forces, parts[0].activations
+    cat = np.concatenate
+    return FastSOResult(
+        Storage(cat([r.forces.time for r in parts]), cat([r.forces.data for r in parts]), f0.labels, {},
+                f0.name, f0.source),
+        Storage(cat([r.activations.time for r in parts]), cat([r.activations.data for r in parts]), a0.labels, {},
+                a0.name, a0.source),
+        wall / max(len(times), 1), max(r.max_constraint_violation for r in parts),
+        cat([r.iterations for r in parts]), all(r.closed_form_residuals for r in parts))
