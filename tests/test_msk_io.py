@@ -76,3 +76,35 @@ def test_foot_com_events_and_cycle_normalisation():
     assert y.shape == (101, 2) and np.allclose(y[[0, -1], 0], [hs[0], hs[1]]) and np.allclose(y[:, 1], 2 * y[:, 0])
     with pytest.raises(InputError, match="outside the data"):
         normalise_cycle(t, x, 0.0, 4.0)
+
+
+def test_stride_segmentation_and_normalisation(data_root):
+    from bonestrain.msk.events import contact_events, normalise_strides, strides
+    # a missed foot off (between 2.0 and 3.0) and a doubled one (3.0-4.0) drop those strides
+    s = strides([0.0, 1.0, 2.0, 3.0, 4.0], [0.6, 1.6, 3.5, 3.7])
+    assert s == [(0.0, 0.6, 1.0), (1.0, 1.6, 2.0)]
+    t = np.linspace(0, 2, 201)
+    v = np.column_stack([t, 2 * t])
+    out = normalise_strides(t, v, s)
+    assert out.shape == (2, 101, 2) and np.allclose(out[1, :, 0], np.linspace(1, 2, 101))
+    with pytest.raises(InputError, match="no complete stride"):
+        normalise_strides(t, v, [])
+    grf = read_storage(data_root / "opensim-gait2392/subject01_walk1_grf.mot")
+    on, off = contact_events(grf.time, grf.column("ground_force_vy"))
+    s = strides(on, off)
+    assert len(s) >= 1 and abs(s[0][0] - 0.618) < 0.01 and abs(s[0][2] - 1.852) < 0.01
+
+
+def test_resample_up_and_down():
+    from bonestrain.msk.signal import resample
+    t = np.arange(0, 2.0 + 1e-12, 0.01)  # 100 Hz
+    x = np.sin(2 * np.pi * 1.5 * t)
+    tn, xn = resample(t, x, 1000.0)
+    assert len(tn) == 2001 and np.abs(xn - np.sin(2 * np.pi * 1.5 * tn)).max() < 1e-4
+    # down to 20 Hz: a 30 Hz component (above the new Nyquist) must not alias in
+    y = x + 0.5 * np.sin(2 * np.pi * 30 * t)
+    tn, yn = resample(t, y, 20.0)
+    mid = (tn > 0.3) & (tn < 1.7)  # away from the filter's edge transients
+    assert np.abs(yn - np.sin(2 * np.pi * 1.5 * tn))[mid].max() < 0.02
+    with pytest.raises(InputError, match="increasing"):
+        resample(t[::-1], x, 50.0)

@@ -43,3 +43,20 @@ def lowpass_preset(x, rate_hz: float, preset: str, **kw) -> np.ndarray:
     except KeyError:
         raise ValueError(f"unknown filter preset '{preset}' (have {', '.join(PRESETS)})") from None
     return lowpass(x, rate_hz, fc, order, **kw)
+
+
+def resample(time, x, rate_hz: float, *, axis: int = 0, name: str = "signal"):
+    """(new time, x) on a uniform grid of ``rate_hz`` spanning the data: cubic
+    spline interpolation (C2, so accelerations stay continuous) for
+    up-sampling; for down-sampling, low-pass at 0.8 x the new Nyquist
+    frequency first (zero-lag Butterworth, 4th order) so nothing aliases."""
+    from scipy.interpolate import CubicSpline
+    t = np.asarray(time, float)
+    x = np.moveaxis(np.asarray(x, float), axis, 0)
+    if len(t) != len(x) or len(t) < 4 or np.any(np.diff(t) <= 0):
+        raise InputError(f"{name}: time must be increasing with one sample per row (>= 4 samples)")
+    old_rate = (len(t) - 1) / (t[-1] - t[0])
+    if rate_hz < old_rate:
+        x = lowpass(x, old_rate, 0.4 * rate_hz, 4, axis=0, name=name)
+    tn = t[0] + np.arange(int(np.floor((t[-1] - t[0]) * rate_hz + 1e-9)) + 1) / rate_hz
+    return tn, np.moveaxis(CubicSpline(t, x, axis=0)(tn), 0, axis)
