@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 
-def one(size_mm: float, n_rhs: int, backend: str, cb: bool) -> dict:
+def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = False) -> dict:
     from bonestrain.data import fetch
     from bonestrain.fe.assembly import element_strains, mass_matrix, stiffness_matrix
     from bonestrain.fe.couplings import rbe3_load_matrix
@@ -52,9 +52,12 @@ def one(size_mm: float, n_rhs: int, backend: str, cb: bool) -> dict:
         _, idx = tree.query(c, k=6)
         F.append(rbe3_load_matrix(m.points, sn[idx], c)[:, :3])
     F = np.hstack(F)[:, :n_rhs]
+    if cb_only:
+        return craig_bampton_run(m, K, top, distal, out)
     t = time.perf_counter()
     sm = StaticModel.build(K, m.points, fixed, backend=backend)
     out["factorization_s"] = time.perf_counter() - t
+    out["factor_only_s"] = sm.factor.factor_seconds  # the solver's own phases, without the reduction
     out["backend"] = sm.factor.backend
     t = time.perf_counter()
     if backend == "amg":
@@ -65,23 +68,34 @@ def one(size_mm: float, n_rhs: int, backend: str, cb: bool) -> dict:
         sol = sm.solve(F)
         out["solve_all_s"] = time.perf_counter() - t
         out["per_rhs_s"] = out["solve_all_s"] / n_rhs
+        out["max_relative_residual"] = sol.timings["max_relative_residual"]
+        out["refined_cases"] = sol.timings["refined_cases"]
         # superposition: 100 frames x n_rhs unit cases over the full field
         E_unit = element_strains(m.points, m.cells, sol.U, dtype=np.float32)  # (m, 6, k)
+        out["peak_rss_solves_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
         C = rng.normal(size=(n_rhs, 100)).astype(np.float32)
         t = time.perf_counter()
         field = (E_unit.reshape(-1, n_rhs) @ C).reshape(len(m.cells), 6, 100)
         out["superposition_100_frames_s"] = time.perf_counter() - t
         out["superposition_shape"] = list(field.shape)
-    if cb:
-        from bonestrain.fe.constraints import RigidSpider
-        from bonestrain.fe.craig_bampton import craig_bampton
-        M = mass_matrix(m.points, m.cells, 1900.0)
-        spiders = [RigidSpider("knee", m.points[top].mean(axis=0), top),
-                   RigidSpider("ankle", m.points[distal].mean(axis=0), distal)]
-        t = time.perf_counter()
-        body = craig_bampton(K, M, m.points, spiders, n_modes=30)
-        out["craig_bampton_30_modes_s"] = time.perf_counter() - t
-        out["cb_first_fixed_interface_hz"] = float(body.fixed_interface_frequencies_hz[0])
+    out["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    return out
+
+
+def craig_bampton_run(m, K, top, distal, out) -> dict:
+    """30 fixed-interface modes with knee and ankle RBE2 masters (12 constraint
+    modes), orthonormalised, with modal strains: in a process of its own."""
+    from bonestrain.fe.assembly import mass_matrix
+    from bonestrain.fe.constraints import RigidSpider
+    from bonestrain.fe.craig_bampton import craig_bampton
+    M = mass_matrix(m.points, m.cells, 1900.0)
+    spiders = [RigidSpider("knee", m.points[top].mean(axis=0), top),
+               RigidSpider("ankle", m.points[distal].mean(axis=0), distal)]
+    t = time.perf_counter()
+    body = craig_bampton(K, M, m.points, spiders, n_modes=30, cells=m.cells)
+    out["craig_bampton_30_modes_s"] = time.perf_counter() - t
+    out["cb_timings"] = {k: v for k, v in body.timings.items() if k.endswith("_s")}
+    out["cb_first_fixed_interface_hz"] = float(body.fixed_interface_frequencies_hz[0])
     out["peak_rss_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     return out
 
@@ -94,9 +108,10 @@ def main() -> None:
     ap.add_argument("--route-large", default="amg", choices=["amg", "pardiso"])
     ap.add_argument("--one", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--backend", default="pardiso", help=argparse.SUPPRESS)
+    ap.add_argument("--cb-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
-        print(json.dumps(one(args.one, args.rhs, args.backend, args.cb)))
+        print(json.dumps(one(args.one, args.rhs, args.backend, args.cb, args.cb_only)))
         return
     sizes = [float(x) for x in args.sizes.split(",")]
     print(f"{'edge mm':>8} {'tets':>9} {'DOF':>9} {'backend':>8} {'assemble s':>10} {'factor s':>9} "
@@ -104,8 +119,6 @@ def main() -> None:
     for k, h in enumerate(sizes):
         backend = args.route_large if k == len(sizes) - 1 and len(sizes) > 2 else "pardiso"
         cmd = [sys.executable, __file__, "--one", str(h), "--rhs", str(args.rhs), "--backend", backend]
-        if args.cb and k == 1:
-            cmd.append("--cb")
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:
             print(f"{h:8.2f} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
@@ -116,10 +129,24 @@ def main() -> None:
         print(f"{h:8.2f} {o['n_tets']:9d} {o['n_dof']:9d} {o['backend']:>8} {o['assembly_s']:10.2f} "
               f"{o['factorization_s']:9.2f} {o['per_rhs_s']:9.3f} {sup if sup is None else round(sup, 2)!s:>9} "
               f"{cbt if cbt is None else round(cbt, 1)!s:>7} {o['peak_rss_GB']:8.2f}", flush=True)
+        print(f"{'':8} factorization {o['factor_only_s']:.1f} s of it in the solver; peak through the "
+              f"solves and unit strains {o.get('peak_rss_solves_GB', float('nan')):.2f} GB (the rest holds the "
+              f"100-frame full field)")
+        if "max_relative_residual" in o:
+            print(f"{'':8} max relative residual {o['max_relative_residual']:.1e} "
+                  f"({o['refined_cases']} of {args.rhs} cases refined)")
         if "amg_iterations" in o:
             print(f"{'':8} AMG-CG iterations per RHS: {o['amg_iterations']}")
-        if "cb_first_fixed_interface_hz" in o:
-            print(f"{'':8} first fixed-interface mode {o['cb_first_fixed_interface_hz']:.0f} Hz")
+        if args.cb and k == min(1, len(sizes) - 1):
+            r = subprocess.run(cmd + ["--cb-only"], capture_output=True, text=True)
+            if r.returncode != 0:
+                print(f"{'':8} Craig-Bampton failed: {r.stderr.strip().splitlines()[-1]}")
+                continue
+            c = json.loads(r.stdout.strip().splitlines()[-1])
+            parts = ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in c["cb_timings"].items())
+            print(f"{'':8} Craig-Bampton, 12 constraint + 30 fixed-interface modes with modal strains: "
+                  f"{c['craig_bampton_30_modes_s']:.1f} s ({parts}), first fixed-interface mode "
+                  f"{c['cb_first_fixed_interface_hz']:.0f} Hz, peak {c['peak_rss_GB']:.2f} GB (own process)")
 
 
 if __name__ == "__main__":

@@ -21,15 +21,38 @@ def shape_gradients(points: np.ndarray, cells: np.ndarray, element: Element, xi:
     natural points ``xi`` (q, 3). Raises GeometryError on inverted elements."""
     N, dN = element.shape(xi)  # (q, n), (q, n, 3)
     X = points[cells]  # (m, n, 3)
-    J = np.einsum("qni,enj->eqij", dN, X)  # J_ij = dx_j / dxi_i
-    det = np.linalg.det(J)
+    # J_ij = dx_j / dxi_i, as batched matmuls (einsum does not use BLAS here)
+    J = np.matmul(dN.transpose(0, 2, 1)[None], X[:, None])  # (m, q, 3, 3)
+    det, invJ = det_inv3(J)
     if (det <= 0).any():
         bad = np.flatnonzero((det <= 0).any(axis=1))
         raise GeometryError(f"{len(bad)} inverted or degenerate {element.name} elements "
                             f"(first: element {bad[0]}, min det J {det.min():.3e})")
-    invJ = np.linalg.inv(J)
-    dNdx = np.einsum("eqji,qni->eqnj", invJ, dN)
+    dNdx = np.matmul(dN[None], invJ.transpose(0, 1, 3, 2))  # (m, q, n, 3)
     return dNdx, det
+
+
+def det_inv3(J: np.ndarray):
+    """Determinants and inverses of a stack of 3x3 matrices (..., 3, 3) by
+    cofactors: one vectorised pass, several times faster than np.linalg's
+    per-matrix LAPACK calls on millions of tiny matrices. Inverses of singular
+    matrices are inf/nan; callers check the determinant first."""
+    a, b, c = J[..., 0, 0], J[..., 0, 1], J[..., 0, 2]
+    d, e, f = J[..., 1, 0], J[..., 1, 1], J[..., 1, 2]
+    g, h, i = J[..., 2, 0], J[..., 2, 1], J[..., 2, 2]
+    C00, C01, C02 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * C00 + b * C01 + c * C02
+    inv = np.empty_like(J)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = 1.0 / det
+        inv[..., 0, 0], inv[..., 1, 0], inv[..., 2, 0] = C00 * r, C01 * r, C02 * r
+        inv[..., 0, 1] = (c * h - b * i) * r
+        inv[..., 1, 1] = (a * i - c * g) * r
+        inv[..., 2, 1] = (b * g - a * h) * r
+        inv[..., 0, 2] = (b * f - c * e) * r
+        inv[..., 1, 2] = (c * d - a * f) * r
+        inv[..., 2, 2] = (a * e - b * d) * r
+    return det, inv
 
 
 def strain_displacement(dNdx: np.ndarray) -> np.ndarray:
@@ -73,10 +96,14 @@ def _scatter(cells, blocks_iter, n_dof) -> sp.csr_matrix:
     acc = np.zeros((3, 3, len(ukeys)))
     for sl, Ke in blocks_iter:
         s = slot[sl.start * k * k: sl.stop * k * k]
-        K5 = Ke.reshape(len(Ke), k, 3, k, 3)
+        # one contiguous copy into (component i, component j, element, node a,
+        # node b): bincount then reads each component sequentially (strided
+        # views of the (m, 3n, 3n) stack cost twice the bincounts themselves)
+        Kc = np.ascontiguousarray(Ke.reshape(len(Ke), k, 3, k, 3).transpose(2, 4, 0, 1, 3))
+        del Ke
         for i in range(3):
             for j in range(3):
-                acc[i, j] += np.bincount(s, weights=K5[:, :, i, :, j].ravel(), minlength=len(ukeys))
+                acc[i, j] += np.bincount(s, weights=Kc[i, j].ravel(), minlength=len(ukeys))
     rows, cols = ukeys // n, ukeys % n
     indptr = np.r_[0, np.cumsum(np.bincount(rows, minlength=n))]
     return sp.bsr_matrix((acc.transpose(2, 0, 1), cols, indptr), shape=(n_dof, n_dof)).tocsr()

@@ -27,7 +27,7 @@ import scipy.sparse.linalg as spla
 
 from .assembly import element_strains
 from .constraints import ReducedSystem, eliminate_rbe2
-from .solvers import factorize
+from .solvers import factorize, principal_submatrix
 
 
 @dataclass
@@ -102,17 +102,24 @@ def craig_bampton(K: sp.spmatrix, M: sp.spmatrix, points: np.ndarray, spiders, n
     Kr = red.K
     b = np.concatenate([red.master_dofs[s.name] for s in red.spiders])
     i = np.setdiff1d(np.arange(Kr.shape[0]), b)
-    Kii, Kib = Kr[i][:, i], Kr[i][:, b]
-    Mii = Mr[i][:, i]
-    fac = factorize(Kii, backend)
+    Kr.sort_indices()
+    Kib = sp.csr_matrix(Kr[b][:, i].T)  # K symmetric: rows b are cheap to slice from CSR
+    Mii = principal_submatrix(Mr, i)
+    fac = factorize(principal_submatrix(Kr, i, upper=True), backend, upper=True)
     t_fac = time.perf_counter()
     Psi = -fac.solve(Kib.toarray())
     t_psi = time.perf_counter()
     if progress:
         progress(f"K_ii factorized ({fac.backend}, {t_fac - t0:.1f} s); {len(b)} constraint modes")
     if n_modes > 0:
-        op = spla.LinearOperator(Kii.shape, matvec=lambda x: fac.solve(x), dtype=float)
-        w2, Phi = spla.eigsh(Kii, k=n_modes, M=Mii, sigma=0.0, which="LM", OPinv=op)
+        shape = (len(i), len(i))
+        op = spla.LinearOperator(shape, matvec=lambda x: fac.solve(x), dtype=float)
+        def kii(x):  # K_ii x without forming K_ii (shift-invert about 0 hardly calls it)
+            full = np.zeros(Kr.shape[0])
+            full[i] = x
+            return (Kr @ full)[i]
+        A = spla.LinearOperator(shape, matvec=kii, dtype=float)
+        w2, Phi = spla.eigsh(A, k=n_modes, M=Mii, sigma=0.0, which="LM", OPinv=op)
         order = np.argsort(w2)
         w2, Phi = w2[order], Phi[:, order]
     else:

@@ -57,16 +57,35 @@ class Factorization:
         return X.reshape(B.shape)
 
 
-def factorize(K: sp.spmatrix, backend: str | None = None) -> Factorization:
-    """Factorize SPD ``K`` once. ``backend`` None picks the best available."""
+# PARDISO settings (1-based as in the MKL manual). iparm(1) = 1: use these, not
+# the defaults, because the default two steps of iterative refinement made each
+# multi-RHS solve 4-5x slower here (80 RHS at 300k DOF: 13 s against 2.7 s) for
+# no gain on an SPD factorization (residual 6e-7 of |b| either way); the caller
+# checks the residual and refines only if needed (StaticModel.solve).
+PARDISO_IPARM = {
+    1: 1,    # user-supplied iparm
+    2: 2,    # fill-in reducing ordering: METIS nested dissection
+    8: 0,    # no automatic iterative refinement
+    18: -1,  # report nnz of the factor in iparm(18)
+    19: -1,  # report the factorization's Mflop in iparm(19)
+}
+
+
+def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False) -> Factorization:
+    """Factorize SPD ``K`` once. ``backend`` None picks the best available.
+    ``upper``: K holds only its upper triangle (CSR), as :func:`free_upper` gives."""
     backend = backend or available_backends()[0]
     K = sp.csr_matrix(K)
+    if upper and backend != "pardiso":
+        K = K + sp.triu(K, 1, format="csr").T
     t = time.perf_counter()
     if backend == "pardiso":
         import pypardiso
         solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
+        for i, v in PARDISO_IPARM.items():
+            solver.set_iparm(i, v)
         solver.set_phase(12)
-        A = sp.triu(K, format="csr")  # PARDISO mtype 2 reads the upper triangle
+        A = K if upper else sp.triu(K, format="csr")  # PARDISO mtype 2 reads the upper triangle
         A.sort_indices()
         try:
             solver.factorize(A)
@@ -144,3 +163,27 @@ def amg_solver(K: sp.spmatrix, rigid_modes: np.ndarray, *, tol: float = 1e-8) ->
                                            postsmoother=("gauss_seidel", {"sweep": "symmetric"}),
                                            max_coarse=500, coarse_solver="splu")
     return AMGSolver("amg-cg", K.shape[0], time.perf_counter() - t, ml, K, tol)
+
+
+def free_upper(K: sp.csr_matrix, free: np.ndarray) -> sp.csr_matrix:
+    """The upper triangle of K[free][:, free] (what PARDISO reads)."""
+    return principal_submatrix(K, free, upper=True)
+
+
+def principal_submatrix(K: sp.csr_matrix, keep: np.ndarray, *, upper: bool = False) -> sp.csr_matrix:
+    """K[keep][:, keep] (``keep`` increasing), or its upper triangle, in one
+    vectorised pass over the non-zeros: SciPy's two fancy-indexing passes
+    (and a triu) copy the matrix three times, ~2 s at 300k DOF."""
+    K = sp.csr_matrix(K)
+    n = K.shape[0]
+    new = np.full(n, -1, dtype=np.int64)
+    new[keep] = np.arange(len(keep))
+    rows = np.repeat(np.arange(n), np.diff(K.indptr))
+    r, c = new[rows], new[K.indices]
+    ok = (r >= 0) & (c >= r) if upper else (r >= 0) & (c >= 0)
+    r, c, v = r[ok], c[ok], K.data[ok]
+    # rows stay in order (CSR traversal), columns within a row keep their order
+    indptr = np.r_[0, np.cumsum(np.bincount(r, minlength=len(keep)))]
+    A = sp.csr_matrix((v, c.astype(np.int32), indptr.astype(np.int32)), shape=(len(keep), len(keep)))
+    A.has_sorted_indices = K.has_sorted_indices
+    return A

@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SingularModelError
-from .solvers import Factorization, factorize  # noqa: F401
+from .solvers import Factorization, factorize, free_upper  # noqa: F401
 
 RIGID_MODE_NAMES = ("translation x", "translation y", "translation z",
                     "rotation about x", "rotation about y", "rotation about z")
@@ -57,6 +57,10 @@ def check_constrained(points: np.ndarray, fixed_dofs: np.ndarray, *, tol: float 
                                  f"{', '.join(names)}; fix more degrees of freedom")
 
 
+REFINE_ABOVE = 1e-6  # relative residual (max |K u - f| on free DOFs / max |f|)
+RHS_BLOCK = 16  # load cases per solver call
+
+
 @dataclass
 class StaticSolution:
     U: np.ndarray  # (3n, k) displacements per load case
@@ -84,12 +88,11 @@ class StaticModel:
             raise SingularModelError(f"{len(orphan)} DOFs have no stiffness (DOF {orphan[0]}, "
                                      f"node {orphan[0] // 3}, belongs to no element)")
         free = np.setdiff1d(np.arange(K.shape[0]), fixed)
-        Kff = K[free][:, free]
         if backend == "amg":  # iterative, for models too large to factorize
             from .solvers import amg_solver
             R = rigid_body_modes(points) if rigid_modes is None else rigid_modes
-            return cls(K, fixed, free, amg_solver(Kff, R[free]))
-        return cls(K, fixed, free, factorize(Kff, backend))
+            return cls(K, fixed, free, amg_solver(K[free][:, free], R[free]))
+        return cls(K, fixed, free, factorize(free_upper(K, free), backend, upper=True))
 
     def solve(self, F: np.ndarray) -> StaticSolution:
         """Displacements and reactions for load vectors F (3n[, k]) with zero
@@ -99,13 +102,38 @@ class StaticModel:
         F2 = F[:, None] if one else F
         t = time.perf_counter()
         U = np.zeros_like(F2)
-        U[self.free_dofs] = self.factor.solve(F2[self.free_dofs])
+        Rxn = np.empty_like(F2)
+        rel = np.zeros(F2.shape[1])
+        fr = self.free_dofs
+        refined = 0
+        # in blocks of RHS_BLOCK load cases: the solver's copies of the
+        # right-hand sides stay small (at 300k DOF each 80-case copy is 190 MB)
+        for c0 in range(0, F2.shape[1], RHS_BLOCK):
+            cs = slice(c0, min(F2.shape[1], c0 + RHS_BLOCK))
+            Fb = F2[:, cs]
+            Ub = U[:, cs]
+            Ub[fr] = self.factor.solve(Fb[fr])
+            # K u - f is the reaction on the fixed DOFs and the solver's residual
+            # on the free ones: one step of iterative refinement where that
+            # residual exceeds REFINE_ABOVE of the load (a backward-stable
+            # Cholesky of a stiffness matrix leaves ~eps * cond(K) ~ 1e-8 here)
+            R = self.K @ Ub - Fb
+            scale = np.maximum(np.abs(Fb).max(axis=0), 1e-300)
+            r = np.abs(R[fr]).max(axis=0) / scale
+            bad = np.flatnonzero(r > REFINE_ABOVE)
+            if len(bad):
+                Ub[np.ix_(fr, bad)] -= self.factor.solve(R[np.ix_(fr, bad)]).reshape(len(fr), -1)
+                R[:, bad] = self.K @ Ub[:, bad] - Fb[:, bad]
+                r[bad] = np.abs(R[np.ix_(fr, bad)]).max(axis=0) / scale[bad]
+                refined += len(bad)
+            Rxn[:, cs] = R
+            rel[cs] = r
         t_solve = time.perf_counter() - t
-        Rxn = self.K @ U - F2
-        Rxn[self.free_dofs] = 0.0
+        Rxn[fr] = 0.0
         sol = StaticSolution(U[:, 0] if one else U, Rxn[:, 0] if one else Rxn,
                              {"solve_s": t_solve, "factor_s": self.factor.factor_seconds,
-                              "backend": self.factor.backend, "n_rhs": F2.shape[1]})
+                              "backend": self.factor.backend, "n_rhs": F2.shape[1],
+                              "max_relative_residual": float(rel.max()), "refined_cases": int(refined)})
         return sol
 
 
