@@ -6,7 +6,7 @@ Each size runs in its own process so that the peak resident memory is its own.
 Prints figures; asserts nothing.
 
     BONESTRAIN_DATA=../shared/data .venv/bin/python benchmarks/fe_scaling.py [--sizes 3.0,1.5,0.85] [--cb]
-    --route-large amg|pardiso   solver for the largest size (default amg)
+    --route-large amg|pardiso|pardiso-ooc   solver for the largest size (default amg)
 """
 from __future__ import annotations
 
@@ -70,6 +70,7 @@ def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = Fals
         out["per_rhs_s"] = out["solve_all_s"] / n_rhs
         out["max_relative_residual"] = sol.timings["max_relative_residual"]
         out["refined_cases"] = sol.timings["refined_cases"]
+    if backend != "amg" and out["n_dof"] < 1_000_000:
         # superposition: 100 frames x n_rhs unit cases over the full field
         E_unit = element_strains(m.points, m.cells, sol.U, dtype=np.float32)  # (m, 6, k)
         out["peak_rss_solves_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
@@ -105,7 +106,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="3.0,1.5,0.85", help="target edge lengths, mm")
     ap.add_argument("--rhs", type=int, default=80)
     ap.add_argument("--cb", action="store_true", help="Craig-Bampton (30 modes) at the middle size")
-    ap.add_argument("--route-large", default="amg", choices=["amg", "pardiso"])
+    ap.add_argument("--route-large", default="amg", choices=["amg", "pardiso", "pardiso-ooc"])
     ap.add_argument("--one", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--backend", default="pardiso", help=argparse.SUPPRESS)
     ap.add_argument("--cb-only", action="store_true", help=argparse.SUPPRESS)
@@ -117,7 +118,8 @@ def main() -> None:
     print(f"{'edge mm':>8} {'tets':>9} {'DOF':>9} {'backend':>8} {'assemble s':>10} {'factor s':>9} "
           f"{'per RHS s':>9} {'100x' + str(args.rhs) + ' s':>9} {'CB30 s':>7} {'peak GB':>8}")
     for k, h in enumerate(sizes):
-        backend = args.route_large if k == len(sizes) - 1 and len(sizes) > 2 else "pardiso"
+        # the largest of three sizes (or a single size asked alone) takes the large-model route
+        backend = args.route_large if k == len(sizes) - 1 and len(sizes) != 2 else "pardiso"
         cmd = [sys.executable, __file__, "--one", str(h), "--rhs", str(args.rhs), "--backend", backend]
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:

@@ -212,7 +212,7 @@ def test_inverted_element_is_an_error():
         stiffness_matrix(pts, np.array([[0, 2, 1, 3]]), isotropic_D([E], NU))
 
 
-@pytest.mark.parametrize("backend", ["superlu", "amg", "cholmod"])
+@pytest.mark.parametrize("backend", ["superlu", "amg", "cholmod", "pardiso-ooc"])
 def test_other_solver_backends_agree_with_pardiso(backend):
     from bonestrain.fe.solvers import available_backends
     if backend == "cholmod" and "cholmod" not in available_backends():
@@ -230,6 +230,14 @@ def test_other_solver_backends_agree_with_pardiso(backend):
         other = StaticModel.build(K, m.points, fixed, backend=backend)
     U = other.solve(F).U
     assert np.abs(U - ref).max() < 1e-6 * np.abs(ref).max()
+    if backend == "pardiso-ooc":  # the factor's files go with the factorization
+        import gc
+        import os
+        d = other.factor._ooc_dir
+        assert os.path.isdir(d)
+        del other
+        gc.collect()
+        assert not os.path.exists(d)
 
 
 def test_stress_von_mises_and_energy():

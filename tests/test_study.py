@@ -55,15 +55,13 @@ def test_msk_study_opensim_so_agrees_with_fast(data_root, tmp_path):
     assert abs(peaks["fast"] - peaks["opensim"]) < 0.01 * peaks["opensim"]
 
 
-SCALED = """
-[msk]
-markers = "data:opensim-gait2392/subject01_walk1.trc"
-setup_inverse_kinematics = "data:opensim-gait2392/subject01_Setup_IK.xml"
-external_loads = "data:opensim-gait2392/subject01_walk1_grf.xml"
-actuators = ["data:opensim-gait2392/gait2392_SO_Residual_Actuators.xml"]
-setup_joint_reaction = "data:opensim-gait2392/setup_JointReaction.xml"
-time = [1.0, 1.1]
-{extra}
+# the same study from the marker trials: IK instead of a coordinates file, a
+# scaled generic model instead of subject01's
+SCALED = STUDY.replace(
+    'model = "data:opensim-gait2392/subject01_simbody_adjusted.osim"\n'
+    'coordinates = "data:opensim-gait2392/subject01_walk1_ik.mot"\n',
+    'markers = "data:opensim-gait2392/subject01_walk1.trc"\n'
+    'setup_inverse_kinematics = "data:opensim-gait2392/subject01_Setup_IK.xml"\n') + """
 [scale]
 setup = "data:opensim-gait2392/subject01_Setup_Scale.xml"
 generic_model = "data:opensim-gait2392/gait2392_millard2012muscle.osim"

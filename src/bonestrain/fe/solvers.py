@@ -7,6 +7,8 @@ a warned fallback (it is far slower and more memory hungry on 3D elasticity).
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 import warnings
 from dataclasses import dataclass
@@ -42,11 +44,15 @@ class Factorization:
     factor_seconds: float
     _impl: object
     _matrix: object = None
+    _ooc_dir: object = None
 
     def solve(self, B: np.ndarray) -> np.ndarray:
         B = np.asarray(B, float)
         if self.backend == "pardiso":
             X = self._impl.solve(self._matrix, np.ascontiguousarray(B))
+        elif self.backend == "pardiso-ooc":
+            with _in_dir(self._ooc_dir):  # the factor's files are read from the cwd
+                X = self._impl.solve(self._matrix, np.ascontiguousarray(B))
         elif self.backend == "cholmod":
             X = self._impl(B)
         else:
@@ -71,29 +77,45 @@ PARDISO_IPARM = {
 }
 
 
-def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False) -> Factorization:
+def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False,
+              ooc_core_mb: int = 8000) -> Factorization:
     """Factorize SPD ``K`` once. ``backend`` None picks the best available.
-    ``upper``: K holds only its upper triangle (CSR), as :func:`free_upper` gives."""
+    ``upper``: K holds only its upper triangle (CSR), as :func:`free_upper` gives.
+
+    ``backend = "pardiso-ooc"``: PARDISO out of core (iparm(60) = 2) for models
+    whose factor exceeds the memory: at most ``ooc_core_mb`` of the factor in
+    memory, the rest in files under ``$BONESTRAIN_OOC_DIR`` (default: the
+    system's temporary folder), removed with the factorization."""
     backend = backend or available_backends()[0]
     K = sp.csr_matrix(K)
-    if upper and backend != "pardiso":
+    if upper and not backend.startswith("pardiso"):
         K = K + sp.triu(K, 1, format="csr").T
     t = time.perf_counter()
-    if backend == "pardiso":
+    if backend in ("pardiso", "pardiso-ooc"):
         import pypardiso
         solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
         for i, v in PARDISO_IPARM.items():
             solver.set_iparm(i, v)
+        ooc_dir = None
+        if backend == "pardiso-ooc":
+            ooc_dir = _ooc_setup(solver, ooc_core_mb)
         solver.set_phase(12)
         A = K if upper else sp.triu(K, format="csr")  # PARDISO mtype 2 reads the upper triangle
         A.sort_indices()
         try:
-            solver.factorize(A)
+            with _in_dir(ooc_dir):
+                solver.factorize(A)
         except Exception as exc:
-            raise SingularModelError(f"PARDISO factorization failed ({exc}): the stiffness "
-                                     "matrix is not positive definite (unconstrained or "
-                                     "disconnected parts?)") from None
-        return Factorization("pardiso", K.shape[0], time.perf_counter() - t, solver, A)
+            msg = ("the out-of-core files could not be written (disk space?)" if "-10" in str(exc) or
+                   "-11" in str(exc) else "the stiffness matrix is not positive definite (unconstrained "
+                   "or disconnected parts?)")
+            raise SingularModelError(f"PARDISO factorization failed ({exc}): {msg}") from None
+        f = Factorization(backend, K.shape[0], time.perf_counter() - t, solver, A, ooc_dir)
+        if ooc_dir is not None:
+            import shutil
+            import weakref
+            weakref.finalize(f, shutil.rmtree, ooc_dir, True)
+        return f
     if backend == "cholmod":
         from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
         try:
@@ -163,6 +185,28 @@ def amg_solver(K: sp.spmatrix, rigid_modes: np.ndarray, *, tol: float = 1e-8) ->
                                            postsmoother=("gauss_seidel", {"sweep": "symmetric"}),
                                            max_coarse=500, coarse_solver="splu")
     return AMGSolver("amg-cg", K.shape[0], time.perf_counter() - t, ml, K, tol)
+
+
+@contextlib.contextmanager
+def _in_dir(path):
+    """PARDISO's out-of-core files live in the current directory."""
+    if path is None:
+        yield
+        return
+    old = os.getcwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(old)
+
+
+def _ooc_setup(solver, core_mb: int) -> str:
+    import tempfile
+    solver.set_iparm(60, 2)
+    # read by MKL when the numerical factorization starts
+    os.environ["MKL_PARDISO_OOC_MAX_CORE_SIZE"] = str(int(core_mb))
+    return tempfile.mkdtemp(prefix="bonestrain_pardiso_ooc_", dir=os.environ.get("BONESTRAIN_OOC_DIR"))
 
 
 def free_upper(K: sp.csr_matrix, free: np.ndarray) -> sp.csr_matrix:

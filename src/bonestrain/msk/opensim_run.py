@@ -93,13 +93,7 @@ def _analyze_tool(setup_xml, model_path, coordinates_path, external_loads_path,
     with 'states not specified'), with every path made absolute."""
     osim = _osim()
     tool = osim.AnalyzeTool(str(setup_xml), False)
-    tool.setName(name)
-    tool.setModelFilename(str(Path(model_path).resolve()))
-    fs = osim.ArrayStr()
-    for f in force_set_files:
-        fs.append(str(Path(f).resolve()))
-    tool.setForceSetFiles(fs)
-    tool.setReplaceForceSet(False)
+    _set_model_and_forces(tool, name, model_path, force_set_files)
     tool.setCoordinatesFileName(str(Path(coordinates_path).resolve()))
     tool.setExternalLoadsFileName(str(Path(external_loads_path).resolve()))
     tool.setLowpassCutoffFrequency(lowpass_hz)
@@ -108,6 +102,19 @@ def _analyze_tool(setup_xml, model_path, coordinates_path, external_loads_path,
     tool.setFinalTime(t1)
     tool.setResultsDir(str(Path(out_dir).resolve()))
     return tool
+
+
+def _set_model_and_forces(tool, name, model_path, force_set_files) -> None:
+    """Name, absolute model path and force-set files (appended to the model's
+    forces) of an AnalyzeTool or CMCTool."""
+    osim = _osim()
+    tool.setName(name)
+    tool.setModelFilename(str(Path(model_path).resolve()))
+    fs = osim.ArrayStr()
+    for f in force_set_files:
+        fs.append(str(Path(f).resolve()))
+    tool.setForceSetFiles(fs)
+    tool.setReplaceForceSet(False)
 
 
 def _only_analysis(tool, class_name: str, setup_xml):
@@ -277,13 +284,7 @@ def run_cmc(setup_xml, model_path, coordinates_path, external_loads_path, force_
     out_dir = Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
     tool = osim.CMCTool(str(setup_xml), False)
-    tool.setName("cmc")
-    tool.setModelFilename(str(Path(model_path).resolve()))
-    fs = osim.ArrayStr()
-    for f in force_set_files:
-        fs.append(str(Path(f).resolve()))
-    tool.setForceSetFiles(fs)
-    tool.setReplaceForceSet(False)
+    _set_model_and_forces(tool, "cmc", model_path, force_set_files)
     tool.setResultsDir(str(out_dir))
     tool.setInitialTime(t0)
     tool.setFinalTime(t1)
