@@ -339,3 +339,25 @@ def test_tube_convergence_order():
     assert order >= 1.0
     b10, t10 = _tube_errors(0.004, 2)
     assert b10 < 0.01 and t10 < 0.01
+
+
+def test_refactor_same_pattern_equals_fresh_factorization():
+    """New material values on the same mesh: PARDISO's numerical phase alone,
+    with the old ordering and symbolic analysis, gives the fresh answer."""
+    from bonestrain.fe.solvers import factorize, free_upper
+    m = box_mesh(0.02, 0.02, 0.2, 0.004)
+    z = m.points[:, 2]
+    free = np.setdiff1d(np.arange(3 * len(m.points)),
+                        (3 * np.flatnonzero(z < 1e-9)[:, None] + np.arange(3)).ravel())
+    F = rbe3_load_matrix(m.points, np.flatnonzero(z > 0.2 - 1e-9), [0.01, 0.01, 0.2])[free][:, [0, 2, 5]]
+    E1 = np.full(len(m.cells), E)
+    E2 = E * (1 + 0.5 * (m.points[m.cells].mean(axis=1)[:, 2] > 0.1))  # stiffer upper half
+    A1 = free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(E1, NU)), free)
+    A2 = free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(E2, NU)), free)
+    f = factorize(A1, "pardiso", upper=True)
+    f.refactor(A2)
+    fresh = factorize(A2, "pardiso", upper=True).solve(F)
+    assert np.abs(f.solve(F) - fresh).max() < 1e-9 * np.abs(fresh).max()
+    other = A2[:-3][:, :-3]
+    with pytest.raises(ValueError, match="sparsity pattern differs"):
+        f.refactor(other)

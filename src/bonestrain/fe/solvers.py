@@ -62,6 +62,35 @@ class Factorization:
                                      "the stiffness matrix is singular")
         return X.reshape(B.shape)
 
+    def refactor(self, K_upper: sp.csr_matrix) -> float:
+        """Numerical factorization of a matrix with the same sparsity pattern
+        (the upper triangle, as factorized), reusing PARDISO's ordering and
+        symbolic analysis (phase 22 only: ~20 % less time at 300k DOF). For
+        one mesh with new material values, e.g. one template mesh morphed and
+        mapped for every subject of a cohort. Returns the seconds taken."""
+        if not self.backend.startswith("pardiso"):
+            raise ValueError(f"refactor needs PARDISO (this factorization is {self.backend})")
+        A = sp.csr_matrix(K_upper)
+        A.sort_indices()
+        old = self._matrix
+        if not (A.shape == old.shape and np.array_equal(A.indptr, old.indptr)
+                and np.array_equal(A.indices, old.indices)):
+            raise ValueError("refactor: the matrix's sparsity pattern differs from the factorized one; "
+                             "factorize it afresh")
+        t = time.perf_counter()
+        solver = self._impl
+        solver.set_phase(22)
+        with _in_dir(self._ooc_dir):
+            try:
+                solver._call_pardiso(A, np.zeros((A.shape[0], 1)))
+            except Exception as exc:
+                raise SingularModelError(f"PARDISO refactorization failed ({exc}): not positive definite") from None
+        # pypardiso solves only for the matrix it believes factorized
+        solver.factorized_A = solver._hash_csr_matrix(A) if A.nnz > solver.size_limit_storage else A.copy()
+        self._matrix = A
+        self.factor_seconds = time.perf_counter() - t
+        return self.factor_seconds
+
 
 # PARDISO settings (1-based as in the MKL manual). iparm(1) = 1: use these, not
 # the defaults, because the default two steps of iterative refinement made each

@@ -191,12 +191,9 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
     own model; ``log_path`` is where those processes send OpenSim's log."""
     import os
 
-    if times is None:
-        from .storage import read_storage
-        tt = read_storage(coordinates_path).time
-        # as OpenSim's analyses: from the last sample at or before t0
-        first = tt[tt <= t0 + 1e-9].max() if (tt <= t0 + 1e-9).any() else tt[0]
-        times = tt[(tt >= first - 1e-9) & (tt <= t1 + 1e-9)]
+    if times is None:  # the frames of OpenSim's own SO and of the JRA that follows
+        from .opensim_run import analysis_times
+        times = analysis_times(coordinates_path, t0, t1, lowpass_hz)
     times = np.asarray(times, float)
     if workers is None:
         workers = min(os.cpu_count() or 1, len(times) // PARALLEL_MIN_FRAMES)
@@ -248,10 +245,7 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
     for a in sa:
         a.overrideActuation(state, True)
         a.setOverrideActuation(state, 0.0)
-    d1, d2 = osim.StdVectorInt(), osim.StdVectorInt()
-    d1.append(0)
-    d2.append(0)
-    d2.append(0)
+    d1, d2 = [0], [0, 0]  # first and second derivative: plain lists (see the note in opensim_run)
     mus_idx = np.flatnonzero(is_m)
     other_idx = np.flatnonzero(~is_m)
     h = 1e-7

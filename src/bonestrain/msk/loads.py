@@ -191,10 +191,8 @@ def extract_load_history(model_path, coordinates_path, so_forces, joint_reaction
             if k is None or c.getLocked(state):
                 continue
             c.setValue(state, splines.get(k).calcValue(osim.Vector(1, t)), False)
-            if vel:
-                d = osim.StdVectorInt()
-                d.append(0)
-                c.setSpeedValue(state, splines.get(k).calcDerivative(d, osim.Vector(1, t)))
+            if vel:  # derivative order as a list, see the note in opensim_run
+                c.setSpeedValue(state, splines.get(k).calcDerivative([0], osim.Vector(1, t)))
         apply_couplers(state, couplers, speeds=vel)
         model.realizeVelocity(state) if vel else model.realizePosition(state)
 

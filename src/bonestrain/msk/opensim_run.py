@@ -218,6 +218,22 @@ def coordinate_splines(model, coordinates_path, lowpass_hz: float = 6.0):
     return sto, osim.GCVSplineSet(5, sto)
 
 
+def analysis_times(coordinates_path, t0: float, t1: float, lowpass_hz: float = 6.0):
+    """The frames at which OpenSim's analyses (SO, JRA) evaluate a coordinates
+    file over [t0, t1]: its storage padded and low-passed as the tools do
+    (``lowpassIIR`` resamples a non-uniform time column, e.g. IK of a TRC whose
+    times are rounded to 1 ms, so the times can differ from the file's), from
+    the last sample at or before t0."""
+    osim = _osim()
+    sto = osim.Storage(str(coordinates_path))
+    sto.pad(sto.getSize() // 2)
+    if lowpass_hz > 0:
+        sto.lowpassIIR(lowpass_hz)
+    tt = np.array([sto.getStateVector(k).getTime() for k in range(sto.getSize())])
+    first = tt[tt <= t0 + 1e-9].max() if (tt <= t0 + 1e-9).any() else tt[0]
+    return tt[(tt >= first - 1e-9) & (tt <= t1 + 1e-9)]
+
+
 def check_names(model, *, bodies=(), muscles=(), joints=(), source="model") -> None:
     """Raise ModelError naming the first body/muscle/joint the model lacks."""
     for kind, names, getter in (("body", bodies, model.getBodySet()),
@@ -228,6 +244,14 @@ def check_names(model, *, bodies=(), muscles=(), joints=(), source="model") -> N
             if n not in have:
                 raise ModelError(f"{source}: {kind} '{n}' is not in the model "
                                  f"({len(have)} {kind}s, e.g. {', '.join(sorted(have)[:5])})")
+
+
+# Note (derivative components): bonestrain passes them to OpenSim's
+# Function.calcDerivative as plain Python lists, never as osim.StdVectorInt:
+# once ezc3d (another SWIG module) has used its own std::vector<int>, SWIG
+# rejects OpenSim's StdVectorInt objects ("argument 2 of type std::vector<int>"),
+# while lists still convert. The test suite runs the C3D tests before the
+# OpenSim ones in one process, which is how this was found.
 
 
 def coordinate_couplers(model):
@@ -261,9 +285,7 @@ def apply_couplers(state, couplers, *, speeds: bool = True) -> None:
         if speeds:
             u = 0.0
             for k, c in enumerate(indep):
-                d = osim.StdVectorInt()
-                d.append(k)
-                u += fn.calcDerivative(d, x) * c.getSpeedValue(state)
+                u += fn.calcDerivative([k], x) * c.getSpeedValue(state)
             dep.setSpeedValue(state, u)
 
 
