@@ -59,6 +59,11 @@ def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = Fals
     out["factorization_s"] = time.perf_counter() - t
     out["factor_only_s"] = sm.factor.factor_seconds  # the solver's own phases, without the reduction
     out["backend"] = sm.factor.backend
+    if backend == "pardiso":
+        # same mesh, new material values (a cohort on one morphed template):
+        # numerical phase only, PARDISO's ordering and symbolic analysis reused
+        out["refactor_s"] = sm.refactor(stiffness_matrix(m.points, m.cells,
+                                                         isotropic_D(np.full(len(m.cells), 15e9), 0.3)))
     t = time.perf_counter()
     if backend == "amg":
         sol = sm.solve(F[:, :2])  # iterative: time two right-hand sides, report per RHS
@@ -131,6 +136,8 @@ def main() -> None:
         print(f"{h:8.2f} {o['n_tets']:9d} {o['n_dof']:9d} {o['backend']:>8} {o['assembly_s']:10.2f} "
               f"{o['factorization_s']:9.2f} {o['per_rhs_s']:9.3f} {sup if sup is None else round(sup, 2)!s:>9} "
               f"{cbt if cbt is None else round(cbt, 1)!s:>7} {o['peak_rss_GB']:8.2f}", flush=True)
+        if "refactor_s" in o:
+            print(f"{'':8} refactorization of the same pattern (new E): {o['refactor_s']:.1f} s")
         print(f"{'':8} factorization {o['factor_only_s']:.1f} s of it in the solver; peak through the "
               f"solves and unit strains {o.get('peak_rss_solves_GB', float('nan')):.2f} GB (the rest holds the "
               f"100-frame full field)")

@@ -361,3 +361,13 @@ def test_refactor_same_pattern_equals_fresh_factorization():
     other = A2[:-3][:, :-3]
     with pytest.raises(ValueError, match="sparsity pattern differs"):
         f.refactor(other)
+    # through the static model: its K (reactions, residual check) follows
+    fixed = np.setdiff1d(np.arange(3 * len(m.points)), free)
+    Kf = stiffness_matrix(m.points, m.cells, isotropic_D(E1, NU))
+    sm = StaticModel.build(Kf, m.points, fixed, backend="pardiso")
+    sm.refactor(stiffness_matrix(m.points, m.cells, isotropic_D(E2, NU)))
+    Ffull = np.zeros((3 * len(m.points), 3))
+    Ffull[free] = F
+    sol = sm.solve(Ffull)
+    assert sol.timings["refined_cases"] == 0 and sol.timings["max_relative_residual"] < 1e-9
+    assert np.abs(sol.U[free] - fresh).max() < 1e-9 * np.abs(fresh).max()

@@ -94,6 +94,17 @@ class StaticModel:
             return cls(K, fixed, free, amg_solver(K[free][:, free], R[free]))
         return cls(K, fixed, free, factorize(free_upper(K, free), backend, upper=True))
 
+    def refactor(self, K: sp.csr_matrix) -> float:
+        """The same mesh and supports with new stiffness values (new materials):
+        numerical refactorization reusing the solver's symbolic analysis (see
+        Factorization.refactor). Returns its seconds."""
+        K = sp.csr_matrix(K)
+        if K.shape != self.K.shape:
+            raise ValueError(f"refactor: K is {K.shape}, the model {self.K.shape}")
+        seconds = self.factor.refactor(free_upper(K, self.free_dofs))
+        self.K = K
+        return seconds
+
     def solve(self, F: np.ndarray) -> StaticSolution:
         """Displacements and reactions for load vectors F (3n[, k]) with zero
         prescribed displacement on the fixed DOFs."""
