@@ -22,7 +22,7 @@ import numpy as np
 
 def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = False) -> dict:
     from bonestrain.data import fetch
-    from bonestrain.fe.assembly import element_strains, mass_matrix, stiffness_matrix
+    from bonestrain.fe.assembly import element_strains, stiffness_matrix
     from bonestrain.fe.couplings import rbe3_load_matrix
     from bonestrain.fe.materials import isotropic_D
     from bonestrain.fe.static import StaticModel

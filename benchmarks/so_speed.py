@@ -70,7 +70,8 @@ def main() -> None:
         wall = time.perf_counter() - t
         print(f"{len(dense)} frames (1 kHz), workers={workers or 'auto'}: {wall:.1f} s, "
               f"{1e3 * wall / len(dense):.1f} ms per frame; OpenSim at {1e3 * per_os:.0f} ms per frame would take "
-              f"{per_os * len(dense):.0f} s: speed-up {per_os * len(dense) / wall:.1f}x")
+              f"{per_os * len(dense):.0f} s: speed-up {per_os * len(dense) / wall:.1f}x; "
+              f"max constraint violation {r.max_constraint_violation:.1e}")
 
 
 if __name__ == "__main__":

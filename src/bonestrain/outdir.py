@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -34,3 +35,19 @@ def read_lines(path: str | Path) -> list[str]:
         return Path(path).read_text().splitlines()
     except OSError as exc:
         raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+
+
+@contextlib.contextmanager
+def working_dir(path):
+    """Run a block in ``path`` as the current directory (None: stay), for
+    libraries that write where they stand (OpenSim's tools, PARDISO's
+    out-of-core files)."""
+    if path is None:
+        yield
+        return
+    old = os.getcwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(old)

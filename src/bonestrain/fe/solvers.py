@@ -7,7 +7,6 @@ a warned fallback (it is far slower and more memory hungry on 3D elasticity).
 """
 from __future__ import annotations
 
-import contextlib
 import os
 import time
 import warnings
@@ -17,6 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import SingularModelError
+from ..outdir import working_dir  # PARDISO's out-of-core files live in the cwd
 
 
 def available_backends() -> list[str]:
@@ -51,7 +51,7 @@ class Factorization:
         if self.backend == "pardiso":
             X = self._impl.solve(self._matrix, np.ascontiguousarray(B))
         elif self.backend == "pardiso-ooc":
-            with _in_dir(self._ooc_dir):  # the factor's files are read from the cwd
+            with working_dir(self._ooc_dir):  # the factor's files are read from the cwd
                 X = self._impl.solve(self._matrix, np.ascontiguousarray(B))
         elif self.backend == "cholmod":
             X = self._impl(B)
@@ -80,7 +80,7 @@ class Factorization:
         t = time.perf_counter()
         solver = self._impl
         solver.set_phase(22)
-        with _in_dir(self._ooc_dir):
+        with working_dir(self._ooc_dir):
             try:
                 solver._call_pardiso(A, np.zeros((A.shape[0], 1)))
             except Exception as exc:
@@ -132,7 +132,7 @@ def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False
         A = K if upper else sp.triu(K, format="csr")  # PARDISO mtype 2 reads the upper triangle
         A.sort_indices()
         try:
-            with _in_dir(ooc_dir):
+            with working_dir(ooc_dir):
                 solver.factorize(A)
         except Exception as exc:
             msg = ("the out-of-core files could not be written (disk space?)" if "-10" in str(exc) or
@@ -214,20 +214,6 @@ def amg_solver(K: sp.spmatrix, rigid_modes: np.ndarray, *, tol: float = 1e-8) ->
                                            postsmoother=("gauss_seidel", {"sweep": "symmetric"}),
                                            max_coarse=500, coarse_solver="splu")
     return AMGSolver("amg-cg", K.shape[0], time.perf_counter() - t, ml, K, tol)
-
-
-@contextlib.contextmanager
-def _in_dir(path):
-    """PARDISO's out-of-core files live in the current directory."""
-    if path is None:
-        yield
-        return
-    old = os.getcwd()
-    os.chdir(path)
-    try:
-        yield
-    finally:
-        os.chdir(old)
 
 
 def _ooc_setup(solver, core_mb: int) -> str:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, ModelError
+from ..outdir import working_dir
 from . import opensim_run as osr
 from .trc import MarkerData, read_trc, write_trc
 
@@ -94,7 +95,7 @@ def run_scale(setup_xml, generic_model, marker_set, static_trc, out_dir, *, mass
     mp.setTimeRange(arr)
     tool.setPathToSubject("")
     tool.printToXML(str(out_dir / "setup_scale.xml"))  # the resolved setup reproduces the run
-    with osr._cwd(out_dir):
+    with working_dir(out_dir):
         if not tool.run():
             raise InputError(f"{setup_xml}: OpenSim scaling failed (setup {out_dir / 'setup_scale.xml'})")
     return out_dir / "scaled.osim"
@@ -119,7 +120,7 @@ def run_inverse_kinematics(setup_xml, model_path, trc_path, t0: float, t1: float
     motion = out_dir / "ik.mot"
     tool.setOutputMotionFileName(str(motion))
     start = _time.perf_counter()
-    with osr._cwd(out_dir):
+    with working_dir(out_dir):
         if not tool.run():
             raise InputError(f"{trc_path}: OpenSim inverse kinematics failed")
     if progress:

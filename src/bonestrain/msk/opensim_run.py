@@ -8,14 +8,13 @@ before anything is loaded.
 """
 from __future__ import annotations
 
-import contextlib
-import os
 import time
 from pathlib import Path
 
-from ..errors import InputError, ModelError
 import numpy as np
 
+from ..errors import InputError, ModelError
+from ..outdir import working_dir
 from .storage import Storage, read_storage, write_storage
 
 
@@ -32,16 +31,6 @@ def redirect_log(log_path: str | Path | None) -> None:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
         osim.Logger.addFileSink(str(log_path))
     osim.Logger.setLevelString("warn")
-
-
-@contextlib.contextmanager
-def _cwd(path: Path):
-    old = os.getcwd()
-    os.chdir(path)
-    try:
-        yield
-    finally:
-        os.chdir(old)
 
 
 def load_model(model_path: str | Path, geometry_dir: str | Path | None = None):
@@ -81,7 +70,7 @@ def run_inverse_dynamics(model_path, coordinates_path, external_loads_path, t0, 
     tool.setExcludedForces(excl)
     tool.setResultsDir(str(out_dir.resolve()))
     tool.setOutputGenForceFileName("inverse_dynamics.sto")
-    with _cwd(out_dir):
+    with working_dir(out_dir):
         if not tool.run():
             raise InputError(f"{coordinates_path}: OpenSim inverse dynamics failed")
     return read_storage(out_dir / "inverse_dynamics.sto")
@@ -140,7 +129,7 @@ def _run_from_written_setup(tool, out_dir: Path, name: str, source) -> None:
     osim = _osim()
     setup = out_dir / f"setup_{name}.xml"
     tool.printToXML(str(setup))
-    with _cwd(out_dir):
+    with working_dir(out_dir):
         runner = osim.AnalyzeTool(str(setup), True)
         ok = runner.run()
     if not ok:
@@ -327,7 +316,7 @@ def run_cmc(setup_xml, model_path, coordinates_path, external_loads_path, force_
     setup = out_dir / "setup_cmc.xml"
     tool.printToXML(str(setup))
     start = time.perf_counter()
-    with _cwd(out_dir):
+    with working_dir(out_dir):
         ok = osim.CMCTool(str(setup), True).run()
     if not ok:
         raise InputError(f"{coordinates_path}: OpenSim CMC failed (setup {setup})")
