@@ -86,17 +86,17 @@ class MskStudy:
     source: str = field(default="")
 
 
-def _resolve(value: str, base: Path, key: str, study: Path) -> Path:
+def _resolve(value: str, base: Path, key: str, study: Path, table: str = "msk") -> Path:
     if not isinstance(value, str):
-        raise InputError(f"{study}: [msk] {key} must be a path string, got {value!r}")
+        raise InputError(f"{study}: [{table}] {key} must be a path string, got {value!r}")
     if value.startswith("data:"):
         name = value[5:]
         if name not in registry():
-            raise InputError(f"{study}: [msk] {key} = '{value}': not in the data registry")
+            raise InputError(f"{study}: [{table}] {key} = '{value}': not in the data registry")
         return fetch(name)
     p = (base / value).resolve()
     if not p.exists():
-        raise InputError(f"{study}: [msk] {key} = '{value}': file not found ({p})")
+        raise InputError(f"{study}: [{table}] {key} = '{value}': file not found ({p})")
     return p
 
 
@@ -158,7 +158,7 @@ def load_msk_study(path: str | Path) -> MskStudy:
         if unknown or missing:
             raise InputError(f"{path}: [scale] unknown key(s) {', '.join(sorted(unknown)) or '-'}, missing "
                              f"{', '.join(sorted(missing)) or '-'} (allowed: {', '.join(sorted(SCALE_KEYS))})")
-        scale = ScaleStep(*(_resolve(sc[k], base, f"[scale] {k}", path)
+        scale = ScaleStep(*(_resolve(sc[k], base, k, path, "scale")
                             for k in ("setup", "generic_model", "marker_set", "static_markers")),
                           mass_kg=float(sc["mass_kg"]) if "mass_kg" in sc else None)
 
