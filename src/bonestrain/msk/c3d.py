@@ -142,7 +142,7 @@ def read_c3d(path: str | Path, *, threshold_n: float = 20.0, lowpass_hz: float |
         corners = np.asarray(_param(p, "FORCE_PLATFORM", "CORNERS", path), float).reshape(3, 4, used, order="F")
         origin = np.asarray(_param(p, "FORCE_PLATFORM", "ORIGIN", path), float).reshape(3, used, order="F")
         zero = np.atleast_1d(_param(p, "FORCE_PLATFORM", "ZERO", path, [0, 0])).astype(int)
-        cal = p["FORCE_PLATFORM"].get("CAL_MATRIX", {}).get("value") if "CAL_MATRIX" in p["FORCE_PLATFORM"] else None
+        cal = p["FORCE_PLATFORM"].get("CAL_MATRIX", {}).get("value")
         for i in range(used):
             if types[i] not in (2, 4):
                 raise InputError(f"{path}: FORCE_PLATFORM:TYPE of plate {i + 1} is {types[i]}; "

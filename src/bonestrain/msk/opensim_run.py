@@ -327,16 +327,14 @@ def run_cmc(setup_xml, model_path, coordinates_path, external_loads_path, force_
     # analyses turn into spikes of acceleration. Its kinematics and forces are
     # resampled onto a uniform grid of ``resample_hz`` (linear interpolation
     # between steps of at most the integrator's step, here < 1 ms).
-    grid = None
-    out = []
-    for name in ("cmc_Kinematics_q.sto", "cmc_Actuation_force.sto"):
-        sto = read_storage(out_dir / name)
-        keep = np.r_[np.diff(sto.time) > 1e-9, True]
-        t, d = sto.time[keep], sto.data[keep]
-        if grid is None:
-            grid = np.arange(np.ceil(t[0] * resample_hz), np.floor(t[-1] * resample_hz) + 1) / resample_hz
-        out.append((grid, np.column_stack([np.interp(grid, t, c) for c in d.T]), sto.labels, sto.in_degrees))
-    (tq, dq, lq, deg), (tf, df, lf, _) = out
-    forces = write_storage(out_dir / "cmc_forces.sto", tf, df, lf, name="cmc_forces")
-    kin = write_storage(out_dir / "cmc_coordinates.sto", tq, dq, lq, name="cmc_coordinates", in_degrees=deg)
+    q = read_storage(out_dir / "cmc_Kinematics_q.sto")
+    f = read_storage(out_dir / "cmc_Actuation_force.sto")
+    grid = np.arange(np.ceil(q.time[0] * resample_hz), np.floor(q.time[-1] * resample_hz) + 1) / resample_hz
+
+    def on_grid(sto):
+        keep = np.r_[np.diff(sto.time) > 1e-9, True]  # the last of each repeated time
+        return np.column_stack([np.interp(grid, sto.time[keep], c) for c in sto.data[keep].T])
+    forces = write_storage(out_dir / "cmc_forces.sto", grid, on_grid(f), f.labels, name="cmc_forces")
+    kin = write_storage(out_dir / "cmc_coordinates.sto", grid, on_grid(q), q.labels, name="cmc_coordinates",
+                        in_degrees=q.in_degrees)
     return forces, kin
