@@ -20,7 +20,24 @@ import time
 import numpy as np
 
 
-def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = False) -> dict:
+def cpu_ticks() -> np.ndarray:
+    """(total, steal) jiffies of all CPUs from /proc/stat: on a shared VM the
+    hypervisor's steal time, not our code, decides much of the wall time."""
+    try:
+        with open("/proc/stat") as f:
+            v = np.array(f.readline().split()[1:], dtype=np.int64)
+    except OSError:
+        return np.zeros(2, np.int64)
+    return np.array([v[:8].sum(), v[7] if len(v) > 7 else 0])
+
+
+def steal_percent(t0: np.ndarray) -> float:
+    d = cpu_ticks() - t0
+    return 100.0 * d[1] / d[0] if d[0] > 0 else float("nan")
+
+
+def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = False,
+        ordering: str = "auto", repeat: int = 3) -> dict:
     from bonestrain.data import fetch
     from bonestrain.fe.assembly import element_strains, stiffness_matrix
     from bonestrain.fe.couplings import rbe3_load_matrix
@@ -54,10 +71,19 @@ def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = Fals
     F = np.hstack(F)[:, :n_rhs]
     if cb_only:
         return craig_bampton_run(m, K, top, distal, out)
-    t = time.perf_counter()
-    sm = StaticModel.build(K, m.points, fixed, backend=backend)
-    out["factorization_s"] = time.perf_counter() - t
-    out["factor_only_s"] = sm.factor.factor_seconds  # the solver's own phases, without the reduction
+    # the factorization is repeated (fresh each time) because on this shared VM
+    # one run's wall time varies 2x with the neighbours' load: the fastest run
+    # is the best estimate of what the code needs, the median of a typical day
+    runs = []
+    for r in range(repeat if backend == "pardiso" else 1):
+        sm = None
+        t, ticks = time.perf_counter(), cpu_ticks()
+        sm = StaticModel.build(K, m.points, fixed, backend=backend, ordering=ordering)
+        runs.append((time.perf_counter() - t, sm.factor.factor_seconds, steal_percent(ticks)))
+    out["factorization_runs"] = runs
+    best = min(runs)
+    out["factorization_s"], out["factor_only_s"], out["factorization_steal_pct"] = best
+    out["factor_stats"] = sm.factor.stats
     out["backend"] = sm.factor.backend
     if backend == "pardiso":
         # same mesh, new material values (a cohort on one morphed template):
@@ -112,12 +138,16 @@ def main() -> None:
     ap.add_argument("--rhs", type=int, default=80)
     ap.add_argument("--cb", action="store_true", help="Craig-Bampton (30 modes) at the middle size")
     ap.add_argument("--route-large", default="amg", choices=["amg", "pardiso", "pardiso-ooc"])
+    ap.add_argument("--ordering", default="auto", choices=["auto", "supervariable", "pardiso"],
+                    help="PARDISO fill-reducing ordering (fe.ordering)")
+    ap.add_argument("--repeat", type=int, default=3, help="in-core factorizations per size (fastest shown)")
     ap.add_argument("--one", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--backend", default="pardiso", help=argparse.SUPPRESS)
     ap.add_argument("--cb-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
-        print(json.dumps(one(args.one, args.rhs, args.backend, args.cb, args.cb_only)))
+        print(json.dumps(one(args.one, args.rhs, args.backend, args.cb, args.cb_only, args.ordering,
+                             args.repeat)))
         return
     sizes = [float(x) for x in args.sizes.split(",")]
     print(f"{'edge mm':>8} {'tets':>9} {'DOF':>9} {'backend':>8} {'assemble s':>10} {'factor s':>9} "
@@ -125,7 +155,8 @@ def main() -> None:
     for k, h in enumerate(sizes):
         # the largest of three sizes (or a single size asked alone) takes the large-model route
         backend = args.route_large if k == len(sizes) - 1 and len(sizes) != 2 else "pardiso"
-        cmd = [sys.executable, __file__, "--one", str(h), "--rhs", str(args.rhs), "--backend", backend]
+        cmd = [sys.executable, __file__, "--one", str(h), "--rhs", str(args.rhs), "--backend", backend,
+               "--ordering", args.ordering, "--repeat", str(args.repeat)]
         r = subprocess.run(cmd, capture_output=True, text=True)
         if r.returncode != 0:
             print(f"{h:8.2f} failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}")
@@ -138,6 +169,17 @@ def main() -> None:
               f"{cbt if cbt is None else round(cbt, 1)!s:>7} {o['peak_rss_GB']:8.2f}", flush=True)
         if "refactor_s" in o:
             print(f"{'':8} refactorization of the same pattern (new E): {o['refactor_s']:.1f} s")
+        st = o.get("factor_stats") or {}
+        if st.get("factor_gflop"):
+            order = f"{st['ordering_s']:.1f} s" if st.get("ordering_s") is not None else "in PARDISO"
+            print(f"{'':8} factor: {st['ordering']} ordering ({order}), {st['factor_nnz'] / 1e6:.0f}M entries, "
+                  f"{st['factor_gflop']:.0f} GFlop = {st['factor_gflop'] / o['factor_only_s']:.0f} GFlop/s; "
+                  f"CPU steal by the hypervisor during it {o['factorization_steal_pct']:.0f} %")
+        if len(o["factorization_runs"]) > 1:
+            rs = sorted(o["factorization_runs"])
+            print(f"{'':8} factorization runs (fastest shown): " +
+                  ", ".join(f"{w:.1f} s (steal {st:.0f} %)" for w, _, st in rs) +
+                  f"; median {rs[len(rs) // 2][0]:.1f} s")
         print(f"{'':8} factorization {o['factor_only_s']:.1f} s of it in the solver; peak through the "
               f"solves and unit strains {o.get('peak_rss_solves_GB', float('nan')):.2f} GB (the rest holds the "
               f"100-frame full field)")

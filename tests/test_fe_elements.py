@@ -371,3 +371,54 @@ def test_refactor_same_pattern_equals_fresh_factorization():
     sol = sm.solve(Ffull)
     assert sol.timings["refined_cases"] == 0 and sol.timings["max_relative_residual"] < 1e-9
     assert np.abs(sol.U[free] - fresh).max() < 1e-9 * np.abs(fresh).max()
+
+
+def test_supervariable_ordering_groups_nodes_and_solves_like_pardisos_own():
+    """Nested dissection of the node graph: each node's free DOFs form one
+    supervariable and stay contiguous in the permutation; the factorization
+    with it solves the same system and holds no more entries than with
+    PARDISO's own METIS ordering of the DOF graph."""
+    from bonestrain.fe.ordering import nested_dissection, supervariables, symmetric_pattern
+    from bonestrain.fe.solvers import factorize, free_upper
+    m = tube_mesh(0.012, 0.008, 0.12, 0.0025)
+    z = m.points[:, 2]
+    fixed_nodes = np.flatnonzero(z < 1e-9)
+    # one node with only its x DOF fixed: a supervariable of two DOFs
+    partial = np.flatnonzero(np.abs(z - 0.06) < 0.003)[0]
+    fixed = np.concatenate([(3 * fixed_nodes[:, None] + np.arange(3)).ravel(), [3 * partial]])
+    free = np.setdiff1d(np.arange(3 * len(m.points)), fixed)
+    A = free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU)), free)
+    group = supervariables(symmetric_pattern(A))
+    node = free // 3
+    # same group <=> same node
+    assert len(np.unique(group)) == len(np.unique(node))
+    assert len(np.unique(np.column_stack([group, node]), axis=0)) == len(np.unique(node))
+    perm = nested_dissection(A)
+    assert np.array_equal(np.sort(perm), np.arange(len(free)))
+    runs = np.flatnonzero(np.diff(node[perm]) != 0)  # the node changes only between groups
+    assert len(runs) == len(np.unique(node)) - 1
+    F = rbe3_load_matrix(m.points, np.flatnonzero(z > 0.12 - 1e-9), [0, 0, 0.12])[free]
+    ours, theirs = (factorize(A, "pardiso", upper=True, ordering=o) for o in ("supervariable", "pardiso"))
+    assert ours.stats["ordering"] == "supervariable" and theirs.stats["ordering"] == "pardiso"
+    x, y = ours.solve(F), theirs.solve(F)
+    assert np.abs(x - y).max() < 1e-9 * np.abs(y).max()
+    assert ours.stats["factor_nnz"] <= 1.02 * theirs.stats["factor_nnz"]
+
+
+def test_dropped_pardiso_factorization_releases_its_memory():
+    """pypardiso keeps MKL's factor until phase -1 is called: a dropped
+    Factorization must call it (else a cohort run leaks ~2 GB per 300k-DOF
+    model). MKL zeroes its handle ``pt`` when the memory is released."""
+    import gc
+    from bonestrain.fe.solvers import factorize, free_upper
+    m = box_mesh(0.02, 0.02, 0.2, 0.004)
+    z = m.points[:, 2]
+    free = np.setdiff1d(np.arange(3 * len(m.points)),
+                        (3 * np.flatnonzero(z < 1e-9)[:, None] + np.arange(3)).ravel())
+    f = factorize(free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU)),
+                             free), "pardiso", upper=True)
+    solver = f._impl
+    assert solver.pt.any()
+    del f
+    gc.collect()
+    assert not solver.pt.any()

@@ -8,8 +8,10 @@ a warned fallback (it is far slower and more memory hungry on 3D elasticity).
 from __future__ import annotations
 
 import os
+import shutil
 import time
 import warnings
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +19,7 @@ import scipy.sparse as sp
 
 from ..errors import SingularModelError
 from ..outdir import working_dir  # PARDISO's out-of-core files live in the cwd
+from .ordering import have_metis, nested_dissection
 
 
 def available_backends() -> list[str]:
@@ -45,6 +48,7 @@ class Factorization:
     _impl: object
     _matrix: object = None
     _ooc_dir: object = None
+    stats: dict = None
 
     def solve(self, B: np.ndarray) -> np.ndarray:
         B = np.asarray(B, float)
@@ -99,7 +103,7 @@ class Factorization:
 # checks the residual and refines only if needed (StaticModel.solve).
 PARDISO_IPARM = {
     1: 1,    # user-supplied iparm
-    2: 2,    # fill-in reducing ordering: METIS nested dissection
+    2: 2,    # fill-in reducing ordering: METIS nested dissection (unless a user ordering is given)
     8: 0,    # no automatic iterative refinement
     18: -1,  # report nnz of the factor in iparm(18)
     19: -1,  # report the factorization's Mflop in iparm(19)
@@ -107,9 +111,14 @@ PARDISO_IPARM = {
 
 
 def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False,
-              ooc_core_mb: int = 8000) -> Factorization:
+              ooc_core_mb: int = 8000, ordering: str = "auto") -> Factorization:
     """Factorize SPD ``K`` once. ``backend`` None picks the best available.
     ``upper``: K holds only its upper triangle (CSR), as :func:`free_upper` gives.
+
+    ``ordering`` (PARDISO): "supervariable" = METIS nested dissection of the
+    node graph (:mod:`bonestrain.fe.ordering`, needs pymetis), "pardiso" =
+    PARDISO's own METIS on the DOF graph, "auto" = the first when pymetis is
+    installed. The factor's size and flop count are kept in ``stats``.
 
     ``backend = "pardiso-ooc"``: PARDISO out of core (iparm(60) = 2) for models
     whose factor exceeds the memory: at most ``ooc_core_mb`` of the factor in
@@ -131,6 +140,17 @@ def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False
         solver.set_phase(12)
         A = K if upper else sp.triu(K, format="csr")  # PARDISO mtype 2 reads the upper triangle
         A.sort_indices()
+        if ordering == "auto":
+            ordering = "supervariable" if have_metis() else "pardiso"
+        if ordering == "supervariable":
+            t_order = time.perf_counter()
+            solver.set_iparm(5, 1)  # user permutation
+            solver.perm = np.ascontiguousarray(nested_dissection(A).astype(np.int32) + 1)
+            t_order = time.perf_counter() - t_order
+        elif ordering == "pardiso":
+            t_order = None
+        else:
+            raise ValueError(f"unknown ordering '{ordering}' (auto, supervariable, pardiso)")
         try:
             with working_dir(ooc_dir):
                 solver.factorize(A)
@@ -140,10 +160,13 @@ def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False
                    "or disconnected parts?)")
             raise SingularModelError(f"PARDISO factorization failed ({exc}): {msg}") from None
         f = Factorization(backend, K.shape[0], time.perf_counter() - t, solver, A, ooc_dir)
-        if ooc_dir is not None:
-            import shutil
-            import weakref
-            weakref.finalize(f, shutil.rmtree, ooc_dir, True)
+        f.stats = {"ordering": ordering, "ordering_s": t_order,
+                   # iparm(18), iparm(19) are int32: read as unsigned (a 1.4M-DOF factor has > 2^31 entries)
+                   "factor_nnz": int(np.int64(solver.get_iparm(18)) % 2**32),
+                   "factor_gflop": int(np.int64(solver.get_iparm(19)) % 2**32) / 1e3}
+        # pypardiso does not release MKL's memory when the solver object goes: without
+        # this each dropped 300k-DOF factorization kept its 2 GB (measured)
+        weakref.finalize(f, _release_pardiso, solver, ooc_dir)
         return f
     if backend == "cholmod":
         from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
@@ -214,6 +237,15 @@ def amg_solver(K: sp.spmatrix, rigid_modes: np.ndarray, *, tol: float = 1e-8) ->
                                            postsmoother=("gauss_seidel", {"sweep": "symmetric"}),
                                            max_coarse=500, coarse_solver="splu")
     return AMGSolver("amg-cg", K.shape[0], time.perf_counter() - t, ml, K, tol)
+
+
+def _release_pardiso(solver, ooc_dir: str | None) -> None:
+    """Free PARDISO's internal memory (phase -1) and its out-of-core files."""
+    try:
+        solver.free_memory(everything=True)
+    finally:
+        if ooc_dir is not None:
+            shutil.rmtree(ooc_dir, ignore_errors=True)
 
 
 def _ooc_setup(solver, core_mb: int) -> str:

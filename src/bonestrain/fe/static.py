@@ -79,7 +79,7 @@ class StaticModel:
 
     @classmethod
     def build(cls, K: sp.csr_matrix, points: np.ndarray, fixed_dofs, backend=None,
-              rigid_modes: np.ndarray | None = None) -> "StaticModel":
+              rigid_modes: np.ndarray | None = None, ordering: str = "auto") -> "StaticModel":
         fixed = np.unique(np.asarray(fixed_dofs, dtype=np.int64))
         check_constrained(points, fixed, modes=rigid_modes)
         diag = K.diagonal()
@@ -92,7 +92,7 @@ class StaticModel:
             from .solvers import amg_solver
             R = rigid_body_modes(points) if rigid_modes is None else rigid_modes
             return cls(K, fixed, free, amg_solver(K[free][:, free], R[free]))
-        return cls(K, fixed, free, factorize(free_upper(K, free), backend, upper=True))
+        return cls(K, fixed, free, factorize(free_upper(K, free), backend, upper=True, ordering=ordering))
 
     def refactor(self, K: sp.csr_matrix) -> float:
         """The same mesh and supports with new stiffness values (new materials):
