@@ -36,6 +36,19 @@ def steal_percent(t0: np.ndarray) -> float:
     return 100.0 * d[1] / d[0] if d[0] > 0 else float("nan")
 
 
+def host_gflops(n: int = 2000, reps: int = 3) -> float:
+    """Dense matrix-multiply rate (BLAS dgemm, both cores) just now: a probe of
+    how fast the shared host is at this moment (a dense-rate-bound sparse
+    factorization follows it)."""
+    a = np.random.default_rng(0).random((n, n))
+    best = np.inf
+    for _ in range(reps):
+        t = time.perf_counter()
+        a @ a
+        best = min(best, time.perf_counter() - t)
+    return 2 * n**3 / best / 1e9
+
+
 def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = False,
         ordering: str = "auto", repeat: int = 3) -> dict:
     from bonestrain.data import fetch
@@ -77,12 +90,13 @@ def one(size_mm: float, n_rhs: int, backend: str, cb: bool, cb_only: bool = Fals
     runs = []
     for r in range(repeat if backend == "pardiso" else 1):
         sm = None
+        probe = host_gflops()
         t, ticks = time.perf_counter(), cpu_ticks()
         sm = StaticModel.build(K, m.points, fixed, backend=backend, ordering=ordering)
-        runs.append((time.perf_counter() - t, sm.factor.factor_seconds, steal_percent(ticks)))
+        runs.append((time.perf_counter() - t, sm.factor.factor_seconds, steal_percent(ticks), probe))
     out["factorization_runs"] = runs
     best = min(runs)
-    out["factorization_s"], out["factor_only_s"], out["factorization_steal_pct"] = best
+    out["factorization_s"], out["factor_only_s"], out["factorization_steal_pct"], out["host_gflops"] = best
     out["factor_stats"] = sm.factor.stats
     out["backend"] = sm.factor.backend
     if backend == "pardiso":
@@ -178,7 +192,7 @@ def main() -> None:
         if len(o["factorization_runs"]) > 1:
             rs = sorted(o["factorization_runs"])
             print(f"{'':8} factorization runs (fastest shown): " +
-                  ", ".join(f"{w:.1f} s (steal {st:.0f} %)" for w, _, st in rs) +
+                  ", ".join(f"{w:.1f} s (steal {st:.0f} %, dgemm {g:.0f} GFlop/s before)" for w, _, st, g in rs) +
                   f"; median {rs[len(rs) // 2][0]:.1f} s")
         print(f"{'':8} factorization {o['factor_only_s']:.1f} s of it in the solver; peak through the "
               f"solves and unit strains {o.get('peak_rss_solves_GB', float('nan')):.2f} GB (the rest holds the "

@@ -422,3 +422,18 @@ def test_dropped_pardiso_factorization_releases_its_memory():
     del f
     gc.collect()
     assert not solver.pt.any()
+
+
+def test_pardiso_uses_every_core_after_gmsh_meshed():
+    """gmsh's General.NumThreads = 1 lowers the process's OpenMP threads, which
+    MKL follows: the factorization must set MKL's threads itself."""
+    import ctypes
+    from bonestrain.fe.solvers import factorize, free_upper, solver_threads
+    m = box_mesh(0.02, 0.02, 0.2, 0.004)  # gmsh, one thread
+    z = m.points[:, 2]
+    free = np.setdiff1d(np.arange(3 * len(m.points)),
+                        (3 * np.flatnonzero(z < 1e-9)[:, None] + np.arange(3)).ravel())
+    f = factorize(free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU)),
+                             free), "pardiso", upper=True)
+    f._impl.libmkl.MKL_Get_Max_Threads.restype = ctypes.c_int
+    assert f._impl.libmkl.MKL_Get_Max_Threads() == solver_threads()

@@ -83,6 +83,7 @@ class Factorization:
                              "factorize it afresh")
         t = time.perf_counter()
         solver = self._impl
+        _set_mkl_threads(solver)
         solver.set_phase(22)
         with working_dir(self._ooc_dir):
             try:
@@ -110,6 +111,26 @@ PARDISO_IPARM = {
 }
 
 
+def solver_threads() -> int:
+    """Threads for the factorization: $MKL_NUM_THREADS or $OMP_NUM_THREADS when
+    set (a Dask worker sharing a node sets them), else every CPU this process
+    may run on."""
+    for var in ("MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+        v = os.environ.get(var, "").split(",")[0].strip()
+        if v.isdigit() and int(v) > 0:
+            return int(v)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _set_mkl_threads(solver) -> None:
+    # MKL follows the process's OpenMP thread count unless told otherwise, and
+    # gmsh's General.NumThreads = 1 (set for a reproducible mesh) lowers that
+    # count to 1: every run that meshed first then factorized on one core
+    # (300k DOF: 15.2 s numeric phase with MKL at 1 thread, ~9 s at 2; measured)
+    import ctypes
+    solver.libmkl.MKL_Set_Num_Threads(ctypes.c_int(solver_threads()))
+
+
 def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False,
               ooc_core_mb: int = 8000, ordering: str = "auto") -> Factorization:
     """Factorize SPD ``K`` once. ``backend`` None picks the best available.
@@ -132,6 +153,7 @@ def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False
     if backend in ("pardiso", "pardiso-ooc"):
         import pypardiso
         solver = pypardiso.PyPardisoSolver(mtype=2)  # real symmetric positive definite
+        _set_mkl_threads(solver)
         for i, v in PARDISO_IPARM.items():
             solver.set_iparm(i, v)
         ooc_dir = None

@@ -45,7 +45,8 @@ def check_constrained(points: np.ndarray, fixed_dofs: np.ndarray, *, tol: float 
     if len(fixed_dofs) == 0:
         raise SingularModelError("model has no supports: all six rigid-body modes are free "
                                  f"({', '.join(RIGID_MODE_NAMES)})")
-    _, s, vt = np.linalg.svd(Rc, full_matrices=True)
+    # the full 6x6 V is needed; the full U (n_fixed^2) is not (it cost 0.3 s at 3k fixed DOFs)
+    _, s, vt = np.linalg.svd(Rc, full_matrices=len(Rc) < 6)
     s = np.concatenate([s, np.zeros(6 - len(s))]) if len(s) < 6 else s
     free = vt[s < tol * max(s.max(), 1.0)]
     if len(free):
