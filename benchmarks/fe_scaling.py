@@ -193,7 +193,8 @@ def main() -> None:
             rs = sorted(o["factorization_runs"])
             print(f"{'':8} factorization runs (fastest shown): " +
                   ", ".join(f"{w:.1f} s (steal {st:.0f} %, dgemm {g:.0f} GFlop/s before)" for w, _, st, g in rs) +
-                  f"; median {rs[len(rs) // 2][0]:.1f} s")
+                  f"; median {rs[len(rs) // 2][0]:.1f} s; fastest less the stolen CPU time "
+                  f"{rs[0][0] * (1 - rs[0][2] / 100):.1f} s (what an unshared 2-core host would take)")
         print(f"{'':8} factorization {o['factor_only_s']:.1f} s of it in the solver; peak through the "
               f"solves and unit strains {o.get('peak_rss_solves_GB', float('nan')):.2f} GB (the rest holds the "
               f"100-frame full field)")

@@ -7,8 +7,9 @@ master), so METIS partitions the ~3x smaller node graph, each vertex weighted
 by its group's size, and the expanded ordering keeps every group contiguous,
 so the supernodes hold whole 3x3 blocks. PARDISO's own METIS (iparm(2) = 2)
 orders the DOF graph. Measured on the 300k-DOF tet4 tibia
-(benchmarks/fe_scaling.py): 420 instead of 456 GFlop and 216M instead of 224M
-factor entries, ordering + symbolic analysis ~2.9 s instead of ~3.4 s.
+(benchmarks/fe_scaling.py): 420 instead of 456 GFlop and 215M instead of 224M
+factor entries; ordering (1.9-2.4 s) + PARDISO's symbolic phase with it
+(0.9-1.1 s) take about as long as PARDISO's own analysis (2.8-3.5 s).
 """
 from __future__ import annotations
 
