@@ -38,9 +38,11 @@ def symmetric_pattern(A: sp.spmatrix) -> sp.csr_matrix:
 def supervariables(S: sp.csr_matrix, seed: int = 0) -> np.ndarray:
     """Group index per row: rows with identical sparsity pattern (diagonal
     included) share a group. Each row's column set is hashed as a sum of
-    random 64-bit keys (wrapping), so equal sets give equal hashes; a collision
-    between different sets (probability ~ n^2 / 2^64) is caught by comparing
-    the row lengths and the smallest and largest columns."""
+    random 64-bit keys (wrapping), so equal sets give equal hashes. A collision
+    between different sets (probability ~ n^2 / 2^64) is checked for by the
+    row lengths and the smallest and largest columns; one that passed even
+    those would only worsen the ordering, never the solution (any permutation
+    factorizes the same matrix)."""
     n = S.shape[0]
     keys = np.random.default_rng(seed).integers(0, 2**63, size=n, dtype=np.int64).view(np.uint64)
     with np.errstate(over="ignore"):
