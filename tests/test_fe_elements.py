@@ -341,19 +341,28 @@ def test_tube_convergence_order():
     assert b10 < 0.01 and t10 < 0.01
 
 
-def test_refactor_same_pattern_equals_fresh_factorization():
-    """New material values on the same mesh: PARDISO's numerical phase alone,
-    with the old ordering and symbolic analysis, gives the fresh answer."""
-    from bonestrain.fe.solvers import factorize, free_upper
+def _clamped_bar_upper(E_el=None):
+    """A 20 x 20 x 200 mm tet4 bar clamped at z = 0: mesh, free DOFs and the
+    upper triangle of K_ff (what PARDISO factorizes)."""
+    from bonestrain.fe.solvers import free_upper
     m = box_mesh(0.02, 0.02, 0.2, 0.004)
     z = m.points[:, 2]
     free = np.setdiff1d(np.arange(3 * len(m.points)),
                         (3 * np.flatnonzero(z < 1e-9)[:, None] + np.arange(3)).ravel())
+    E_el = np.full(len(m.cells), E) if E_el is None else E_el
+    return m, free, free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(E_el, NU)), free)
+
+
+def test_refactor_same_pattern_equals_fresh_factorization():
+    """New material values on the same mesh: PARDISO's numerical phase alone,
+    with the old ordering and symbolic analysis, gives the fresh answer."""
+    from bonestrain.fe.solvers import factorize
+    m, free, A1 = _clamped_bar_upper()
+    z = m.points[:, 2]
     F = rbe3_load_matrix(m.points, np.flatnonzero(z > 0.2 - 1e-9), [0.01, 0.01, 0.2])[free][:, [0, 2, 5]]
     E1 = np.full(len(m.cells), E)
     E2 = E * (1 + 0.5 * (m.points[m.cells].mean(axis=1)[:, 2] > 0.1))  # stiffer upper half
-    A1 = free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(E1, NU)), free)
-    A2 = free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(E2, NU)), free)
+    A2 = _clamped_bar_upper(E2)[2]
     f = factorize(A1, "pardiso", upper=True)
     f.refactor(A2)
     fresh = factorize(A2, "pardiso", upper=True).solve(F)
@@ -410,13 +419,8 @@ def test_dropped_pardiso_factorization_releases_its_memory():
     Factorization must call it (else a cohort run leaks ~2 GB per 300k-DOF
     model). MKL zeroes its handle ``pt`` when the memory is released."""
     import gc
-    from bonestrain.fe.solvers import factorize, free_upper
-    m = box_mesh(0.02, 0.02, 0.2, 0.004)
-    z = m.points[:, 2]
-    free = np.setdiff1d(np.arange(3 * len(m.points)),
-                        (3 * np.flatnonzero(z < 1e-9)[:, None] + np.arange(3)).ravel())
-    f = factorize(free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU)),
-                             free), "pardiso", upper=True)
+    from bonestrain.fe.solvers import factorize
+    f = factorize(_clamped_bar_upper()[2], "pardiso", upper=True)
     solver = f._impl
     assert solver.pt.any()
     del f
@@ -428,12 +432,10 @@ def test_pardiso_uses_every_core_after_gmsh_meshed():
     """gmsh's General.NumThreads = 1 lowers the process's OpenMP threads, which
     MKL follows: the factorization must set MKL's threads itself."""
     import ctypes
-    from bonestrain.fe.solvers import factorize, free_upper, solver_threads
-    m = box_mesh(0.02, 0.02, 0.2, 0.004)  # gmsh, one thread
-    z = m.points[:, 2]
-    free = np.setdiff1d(np.arange(3 * len(m.points)),
-                        (3 * np.flatnonzero(z < 1e-9)[:, None] + np.arange(3)).ravel())
-    f = factorize(free_upper(stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU)),
-                             free), "pardiso", upper=True)
+    from bonestrain.fe.solvers import factorize, solver_threads
+    if solver_threads() == 1:
+        pytest.skip("one CPU: the test could not fail")
+    A = _clamped_bar_upper()[2]  # meshed by gmsh with one thread
+    f = factorize(A, "pardiso", upper=True)
     f._impl.libmkl.MKL_Get_Max_Threads.restype = ctypes.c_int
     assert f._impl.libmkl.MKL_Get_Max_Threads() == solver_threads()

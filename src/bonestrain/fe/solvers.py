@@ -146,6 +146,8 @@ def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False
     memory, the rest in files under ``$BONESTRAIN_OOC_DIR`` (default: the
     system's temporary folder), removed with the factorization."""
     backend = backend or available_backends()[0]
+    if ordering not in ("auto", "supervariable", "pardiso"):  # before any out-of-core folder exists
+        raise ValueError(f"unknown ordering '{ordering}' (auto, supervariable, pardiso)")
     K = sp.csr_matrix(K)
     if upper and not backend.startswith("pardiso"):
         K = K + sp.triu(K, 1, format="csr").T
@@ -164,15 +166,12 @@ def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False
         A.sort_indices()
         if ordering == "auto":
             ordering = "supervariable" if have_metis() else "pardiso"
+        t_order = None  # PARDISO's own ordering is timed inside its analysis
         if ordering == "supervariable":
-            t_order = time.perf_counter()
+            t0 = time.perf_counter()
             solver.set_iparm(5, 1)  # user permutation
             solver.perm = np.ascontiguousarray(nested_dissection(A).astype(np.int32) + 1)
-            t_order = time.perf_counter() - t_order
-        elif ordering == "pardiso":
-            t_order = None
-        else:
-            raise ValueError(f"unknown ordering '{ordering}' (auto, supervariable, pardiso)")
+            t_order = time.perf_counter() - t0
         try:
             with working_dir(ooc_dir):
                 solver.factorize(A)
