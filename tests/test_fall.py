@@ -100,6 +100,26 @@ def test_failure_curve_orders_elements_by_their_failure_factor():
         fall.strain_failure_load(risk, vol, 1000.0, critical_volume_m3=100.0)
 
 
+def test_connected_failure_waits_for_one_region():
+    """Six unit-volume elements in two node-disjoint chains: scattered failures
+    reach a summed volume of 3 first, one connected region of 3 only when a whole
+    chain has failed (hand-ordered risks)."""
+    corners = np.array([[0, 1, 2, 3], [3, 4, 5, 6], [6, 7, 8, 9],          # chain A, sharing nodes 3 and 6
+                        [10, 11, 12, 13], [13, 14, 15, 16], [16, 17, 18, 19]])  # chain B
+    vol = np.ones(6)
+    # failure order (risk high first): A0, B0, A1, B1, B2, A2
+    risk = np.array([6.0, 4.0, 1.0, 5.0, 3.0, 2.0])
+    summed = fall.strain_failure_load(risk, vol, 1000.0, critical_volume_m3=3.0)
+    assert summed["load_factor"] == pytest.approx(1 / 4.0)  # A0, B0, A1: three elements, two regions
+    con = fall.connected_failure_load(risk, vol, corners, 1000.0, critical_volume_m3=3.0)
+    assert con["load_factor"] == pytest.approx(1 / 2.0)  # B2 completes chain B (B0, B1, B2)
+    assert con["n_failed_elements"] == 5 and con["n_regions"] == 2
+    assert con["region_volume_mm3"] == pytest.approx(3e9) and con["failure_load_N"] == pytest.approx(500.0)
+    # a single region larger than anything: a clear error naming the key
+    with pytest.raises(Exception, match="failure_volume_mm3"):
+        fall.connected_failure_load(risk, vol, corners, 1000.0, critical_volume_m3=4.0)
+
+
 def test_classification_against_the_published_ranges():
     c = fall.classify_fall_strength(2500.0, "female")
     assert c["keaveny2020_fragile"] == {"female": True} and "fragile" in c["classification"]

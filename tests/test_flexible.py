@@ -120,6 +120,24 @@ def test_slow_load_on_the_free_body_equals_the_static_superposition(free_case):
         assert v["e_max_principal"] == pytest.approx(1.0, abs=3e-3)
 
 
+def test_static_loads_stand_in_for_the_stiffness_product(free_case):
+    """K U of an inertia-relief answer is its balanced load (applied + d'Alembert):
+    flexible_body given those loads builds the same reduced body as with the
+    sparse product K @ U (frequencies and reduced stiffness to round-off)."""
+    m, K, M, spiders, F, U, G, Fin = free_case
+    bal = F[:, :3] + Fin[:, :3]
+    assert np.abs(K @ U[:, :3] - bal).max() < 1e-8 * np.abs(bal).max()
+    a, _ = fx.flexible_body(K, M, m.points, spiders, cutoff_hz=1e5, max_modes=4, static_vectors=U[:, :3])
+    b, _ = fx.flexible_body(K, M, m.points, spiders, cutoff_hz=1e5, max_modes=4, static_vectors=U[:, :3],
+                            static_loads=bal)
+    el = ~fx.rigid_coordinates(a)
+    assert np.allclose(b.frequencies_hz[el], a.frequencies_hz[el], rtol=1e-8)
+    # a wrong load (half of it) would change the reduced stiffness: the test can fail
+    c, _ = fx.flexible_body(K, M, m.points, spiders, cutoff_hz=1e5, max_modes=4, static_vectors=U[:, :3],
+                            static_loads=0.5 * bal)
+    assert not np.allclose(c.frequencies_hz[el], a.frequencies_hz[el], rtol=1e-3)
+
+
 def test_without_static_vectors_strain_next_to_the_patch_is_off(free_case):
     """The modes alone (no residual vectors) miss the patch's local strain: the
     gate measure is then large - the reason residual_vectors defaults to true."""

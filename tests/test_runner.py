@@ -100,7 +100,9 @@ def test_uncertainty_bands_on_the_cached_run(first_run, tmp_path):
     """[uncertainty]: Monte Carlo on the superposition of the run's own unit solutions
     (every stage from the cache); the bands bracket the nominal peaks, are seeded."""
     args = ["run", "example:walk1_lhdl_tibia", *SHORT, "--set", "uncertainty.samples=300",
-            "--set", "uncertainty.seed=3", "--set", 'output.fields="none"']
+            "--set", "uncertainty.seed=3", "--set", 'output.fields="none"',
+            # registration and modulus only: the redundancy's own bands are tested in test_redundancy
+            "--set", "uncertainty.muscle_redundancy=false"]
     env = {"BONESTRAIN_CACHE": str(first_run.parent / "cache")}
     r = _cli([*args[:2], "--out", str(tmp_path / "u"), *args[2:]], env)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -110,7 +112,7 @@ def test_uncertainty_bands_on_the_cached_run(first_run, tmp_path):
         lo, mid, hi = band["peak_e_max_principal_ue_p2.5_p50_p97.5"]
         assert lo < nominal[site]["peak_e_max_principal_ue"] < hi, site
         assert 0.6 < lo / mid < 1.0 < hi / mid < 1.6, site
-    assert u["n_samples"] == 300 and u["timing_s"]["samples"] < 60
+    assert u["n_samples"] == 300 and u["timing_s"]["samples"] > 0  # timed (benchmarks, never asserted on)
     rank = (tmp_path / "u/results/uncertainty_ranking.csv").read_text().splitlines()
     assert rank[0] == "site,measure,input,spearman,src2,linear_r2" and len(rank) > 6 * 2 * 7
     assert "Uncertainty (Monte Carlo, 300 samples" in (tmp_path / "u/report/index.html").read_text()

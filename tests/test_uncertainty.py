@@ -149,3 +149,67 @@ def test_load_terms_reproduce_the_load_models_coefficients(strategy):
     terms = load_terms(lh, lm)
     same = perturbed_coefficients(terms, C, np.eye(3)[None], np.zeros((1, 3)))[0]
     assert np.allclose(same, C, atol=1e-9 * np.abs(C).max())
+
+
+def test_perturbed_coefficients_add_the_wrench_changes_before_the_move():
+    """Per-sample force/moment changes (the muscle-force redundancy) enter as
+    loads of their own: rows [f + df, m + dm + (p - p0) x (f + df)] with no
+    move, and the move rotates the changed loads like the nominal ones."""
+    rng = np.random.default_rng(4)
+    L, n = 3, 4
+    terms = LoadTerms(rng.normal(size=(L, n, 3)), rng.normal(size=(L, n, 3)), rng.normal(size=(L, n, 3)),
+                      rng.normal(size=(L, 3)), np.arange(6 * L, 6 * L + 2))
+    C = rng.normal(size=(6 * L + 2, n))
+    dw = rng.normal(size=(2, L, n, 6))
+    out = perturbed_coefficients(terms, C, np.stack([np.eye(3)] * 2), np.zeros((2, 3)), dw)
+    for s in range(2):
+        for l in range(L):
+            f = terms.force[l] + dw[s, l, :, :3]
+            m = terms.moment[l] + dw[s, l, :, 3:] + np.cross(terms.point[l] - terms.reference[l], f)
+            assert np.allclose(out[s, 6 * l:6 * l + 3].T, f) and np.allclose(out[s, 6 * l + 3:6 * l + 6].T, m)
+    assert np.array_equal(out[:, 6 * L:], np.broadcast_to(C[6 * L:], (2, 2, n)))
+    # with a rotation: the same as moving loads whose forces were changed first
+    Rm = _rot([0.3, 1, 0.2], 0.05)[None]
+    t = np.array([[0.001, -0.002, 0.0015]])
+    moved = perturbed_coefficients(terms, C, Rm, t, dw[:1])
+    changed = LoadTerms(terms.force + dw[0, ..., :3], terms.moment + dw[0, ..., 3:], terms.point,
+                        terms.reference, terms.fixed_rows)
+    assert np.allclose(moved, perturbed_coefficients(changed, C, Rm, t))
+
+
+@pytest.mark.slow
+def test_stage_with_muscle_redundancy_on_walk1(data_root, tmp_path):
+    """[uncertainty] muscle_redundancy = true on walk1's short window: feasible
+    SO draws on every frame, exactly feasible, carried to the bands and the
+    ranking (a muscle_redundancy input), the knee reaction's band reported."""
+    import json
+    import os
+    import subprocess
+    import sys
+    args = ["run", "example:walk1_lhdl_tibia", "--out", str(tmp_path / "u"), "--set", "trial.time=[1.0, 1.1]",
+            "--set", "mesh.size_mm=6", "--set", "boundary.compare=[]", "--set", "post.sections=[0.3, 0.5, 0.7]",
+            "--set", 'output.fields="none"', "--set", "uncertainty.samples=160", "--set",
+            "uncertainty.muscle_redundancy=true", "--set", "uncertainty.redundancy_burn_in=1000",
+            "--set", "uncertainty.redundancy_thin=20"]
+    r = subprocess.run([sys.executable, "-m", "bonestrain.cli", *args], capture_output=True, text=True,
+                       env=dict(os.environ), timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((tmp_path / "u/results/summary.json").read_text())
+    u = s["uncertainty"]
+    red = u["muscle_redundancy"]
+    assert red["sampled"] and red["frames_sampled"] == red["frames"] == 7
+    assert red["max_equality_violation_rel"] < 1e-9 and red["null_space_dim_max"] == 75
+    knee = red["knee_r_resultant"]
+    lo, mid, hi = knee["at_peak_frame_p2.5_p50_p97.5_N"]
+    assert lo < mid < hi
+    # SO minimises the squared activations: its knee force lies at the feasible set's low end
+    # (measured 2.4 kN against a median of 5.1 kN; Martelli et al. 2015 found the same at the hip)
+    assert knee["nominal_peak_N"] < mid
+    rank = (tmp_path / "u/results/uncertainty_ranking.csv").read_text().splitlines()
+    assert sum(",muscle_redundancy," in ln for ln in rank) == 2 * 6
+    for site, d in u["sites"].items():
+        lo, mid, hi = d["peak_e_max_principal_ue_p2.5_p50_p97.5"]
+        assert lo < mid < hi and 0 <= d["redundancy_variance_share_peak_e_max"] <= 1.5, site
+    assert "redundancy" in u["method"] and "peak_definition" in u
+    page = (tmp_path / "u/report/index.html").read_text()
+    assert "Muscle-force redundancy" in page and "knee_r" in page

@@ -283,16 +283,18 @@ def run_unit(study_file: str, overrides: tuple, key: str, store: str, cache: str
         cmd.append(f"--set={s}")  # one token: "-bone.ct" (remove a key) is not an option
     cmd += ["--no-cache"] if cache is None else ["--cache", cache]
     t = time.perf_counter()
+    started = time.time()  # wall-clock epoch: spans across workers (throughput) need a shared clock
     log = store_p / "logs" / f"{key[:20]}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "w") as fh:
         r = subprocess.run(cmd, stdout=fh, stderr=subprocess.STDOUT, env=unit_env(threads), cwd=str(store_p))
     dt = time.perf_counter() - t
+    span = {"started": started, "ended": time.time()}
     if r.returncode != 0:
         lines = [ln for ln in log.read_text().splitlines() if ln.strip()]
         return {"key": key, "status": "failed", "seconds": dt, "returncode": r.returncode,
-                "error": lines[-1] if lines else f"exit {r.returncode}", "log": str(log)}
-    return {"key": key, "status": "computed", "seconds": dt}
+                "error": lines[-1] if lines else f"exit {r.returncode}", "log": str(log), **span}
+    return {"key": key, "status": "computed", "seconds": dt, **span}
 
 
 def _local_workers(spec: CohortSpec, workers: int | None) -> int:

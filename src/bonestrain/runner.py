@@ -886,6 +886,10 @@ def load_solution(folder: Path):
                         inertial_forces=z["inertial_forces"] if "inertial_forces" in z.files else None)
 
 
+def st_dynamics_flexible(study) -> bool:
+    return study.dynamics is not None and bool(study.dynamics.flexible)
+
+
 def solve_stage(ctx: RunContext, mesh, mat, lm, solver, name: str = "solve"):
     from .coupling.boundary import solve_load_model
     F = lm.unit_loads
@@ -901,7 +905,9 @@ def solve_stage(ctx: RunContext, mesh, mat, lm, solver, name: str = "solve"):
         sol = load_solution(hit)
         ctx.progress(f"{lm.unit_loads.shape[1]} unit solutions from the cache")
         return sol
-    sol = solve_load_model(mesh, mat, lm, backend=solver, progress=ctx.progress)
+    # the flexible stage reduces the static stage's own K and M (not assembled twice)
+    keep = name == "solve" and st_dynamics_flexible(ctx.study)
+    sol = solve_load_model(mesh, mat, lm, backend=solver, progress=ctx.progress, keep_matrices=keep)
     ctx.cache.put(name, key, lambda f: save_solution(sol, f))
     return sol
 

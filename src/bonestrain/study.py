@@ -340,6 +340,7 @@ class FallTable(_Table):
     tension_limit: Annotated[float, Field(gt=0)] = 0.0073  # Schileo et al. 2008 (Bayraktar 2004)
     compression_limit: Annotated[float, Field(gt=0)] = 0.0104
     failure_volume_mm3: Annotated[float, Field(gt=0)] = 10.0
+    failure_volume_connected: bool = True  # one connected region of failed elements (false: summed anywhere)
     exclude_near_supports_mm: Annotated[float, Field(ge=0)] = 5.0
     failure_region: Literal["surface", "all"] = "surface"  # Schileo 2008 reads the bone surface
     sex: Literal["female", "male"] | None = None  # which Keaveny 2020 threshold classifies
@@ -419,6 +420,12 @@ class UncertaintyTable(_Table):
     modulus_cv: Annotated[float, Field(ge=0)] = 0.10  # density-modulus prefactor, 1 SD of ln
     exponent_sd: Annotated[float, Field(ge=0)] = 0.10  # density-modulus exponent (density-based materials)
     material_variants: Annotated[int, Field(ge=1)] = 4  # exponent draws, one factorization each
+    # feasible SO solutions per frame (msk.redundancy, hit-and-run); None: on when the loads are this
+    # run's fast SO. Chain lengths in steps: defaults from walk1's measured autocorrelation (msk.redundancy)
+    muscle_redundancy: bool | None = None
+    redundancy_chains: Annotated[int, Field(ge=1)] = 8
+    redundancy_burn_in: Annotated[int, Field(ge=0)] = 5000
+    redundancy_thin: Annotated[int, Field(ge=1)] = 100
 
 
 class EmgTable(_Table):

@@ -137,9 +137,13 @@ class UnitSolution:
     timings: dict = field(default_factory=dict)
     rigid_acceleration: np.ndarray | None = None  # (6, k) inertia relief only
     inertial_forces: np.ndarray | None = None  # (n_dof, k) inertia relief: d'Alembert -M R a
+    # (K, M) the solve assembled, kept only on request (keep_matrices: the flexible stage
+    # reduces the same matrices instead of assembling them again); never cached
+    matrices: tuple | None = field(default=None, repr=False, compare=False)
 
 
-def solve_load_model(mesh, material, lm: "LoadModel", *, backend=None, progress=None) -> UnitSolution:
+def solve_load_model(mesh, material, lm: "LoadModel", *, backend=None, progress=None,
+                     keep_matrices: bool = False) -> UnitSolution:
     """Solve every unit case of ``lm`` with one factorization.
 
     Supported strategies: a StaticModel with ``lm.fixed_dofs``. Inertia relief:
@@ -149,7 +153,8 @@ def solve_load_model(mesh, material, lm: "LoadModel", *, backend=None, progress=
     "segment"; scaling M uniformly leaves the relief forces and the deformation
     unchanged, it only keeps the reported rigid-body acceleration consistent).
     The relief is linear in the load, so it is done per unit case and
-    superposition holds."""
+    superposition holds. ``keep_matrices``: the returned solution carries
+    ``matrices`` = (K, M) (M None for a supported model)."""
     from ..fe.assembly import mass_matrix, stiffness_matrix
     from ..fe.constraints import inertia_relief
     from ..fe.materials import isotropic_D
@@ -173,7 +178,7 @@ def solve_load_model(mesh, material, lm: "LoadModel", *, backend=None, progress=
                         "backend": sm.factor.backend,
                         "max_relative_residual": sol.timings["max_relative_residual"]})
         say(f"solved in {sol.timings['solve_s']:.1f} s")
-        return UnitSolution(sol.U, sol.reactions, timings)
+        return UnitSolution(sol.U, sol.reactions, timings, matrices=(K, None) if keep_matrices else None)
     rho = lm.density if lm.density is not None else element_density(material, len(mesh.cells))
     t = time.perf_counter()
     M = mass_matrix(mesh.points, mesh.cells, rho)
@@ -185,7 +190,8 @@ def solve_load_model(mesh, material, lm: "LoadModel", *, backend=None, progress=
                     "backend": ir.timings.get("backend"),
                     "max_relative_residual": ir.timings.get("max_relative_residual")})
     say(f"solved in {ir.timings.get('solve_s', float('nan')):.1f} s")
-    return UnitSolution(ir.U, ir.support_reactions, timings, ir.rigid_acceleration, ir.inertial_forces)
+    return UnitSolution(ir.U, ir.support_reactions, timings, ir.rigid_acceleration, ir.inertial_forces,
+                        matrices=(K, M) if keep_matrices else None)
 
 
 def equilibrium_check(mesh, lm: "LoadModel", sol: UnitSolution, C: np.ndarray) -> dict:

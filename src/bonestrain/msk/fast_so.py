@@ -203,7 +203,7 @@ PARALLEL_MIN_FRAMES = 200
 def fast_static_optimization(model_path, coordinates_path, external_loads_path, force_set_files, t0, t1, *,
                              lowpass_hz: float = 6.0, activation_exponent: float = 2.0, times=None,
                              progress=None, workers: int | None = None, log_path=None,
-                             evaluate: Storage | None = None) -> FastSOResult:
+                             evaluate: Storage | None = None, record: list | None = None) -> FastSOResult:
     """Static optimisation over the frames of the coordinates file in [t0, t1]
     (or at ``times``), with OpenSim's model, external loads and actuator set.
 
@@ -216,10 +216,17 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
     column per actuator) are not re-solved but measured against the same
     constraint, frame by frame at their own times: max_constraint_violation is
     then |G x - tau| of that solution (OpenSim's SO reports no such number, and
-    IPOPT leaves infeasible frames unflagged)."""
+    IPOPT leaves infeasible frames unflagged).
+
+    ``record``: a list that receives, per frame, the problem solved, (G, tau,
+    lb, ub, fopt) (G per unit control, fopt the actuators' force per unit
+    control): the feasible set of the frame (msk.redundancy samples it); the
+    frames are then solved in this process."""
     import os
     if evaluate is not None:
         times, workers = np.asarray(evaluate.time, float), 1
+    if record is not None:
+        workers = 1
 
     if times is None:  # the frames of OpenSim's own SO and of the JRA that follows
         from .opensim_run import analysis_times
@@ -352,6 +359,8 @@ def fast_static_optimization(model_path, coordinates_path, external_loads_path, 
             x = given[k]
         else:
             x, its[k] = bounded_min_power(G, tau, lb, ub, p=activation_exponent)
+        if record is not None:
+            record.append((G.copy(), np.array(tau), np.array(lb, float), np.array(ub, float), fopt.copy()))
         viol = max(viol, float(np.abs(G @ x - tau).max()))
         X[k], F[k] = x, x * fopt
         if progress and (k % 25 == 0 or k == len(times) - 1):

@@ -66,12 +66,17 @@ HEAD_CONSTRAINT = "along"
 #: Principal-strain limits (Schileo et al. 2008 after Bayraktar et al. 2004).
 TENSION_LIMIT = 0.0073
 COMPRESSION_LIMIT = 0.0104
-#: Failure when the summed volume of elements beyond a limit reaches 10 mm^3:
+#: Failure when the volume of elements beyond a limit reaches 10 mm^3:
 #: Schileo 2008 stops at the first surface node; a volume of a few elements at
 #: the 2-4 mm sizes used here keeps a single distorted element from deciding
-#: alone. This module's choice; the curve of load vs failed volume is reported
-#: so that any other volume can be read off.
+#: alone. By default the volume is that of ONE connected region (elements
+#: sharing a node, ``connected_failure_load``): a crack starts where failed bone
+#: is contiguous, and scattered single elements over the whole surface summed
+#: would reach the volume at a lower load without any region having failed (the
+#: summed figure is reported beside it). This module's choice; the curve of load
+#: vs summed failed volume is reported so that any other volume can be read off.
 FAILURE_VOLUME_MM3 = 10.0
+REGION_WORDS = {True: "volume of one connected region (elements sharing a node)", False: "summed volume"}
 #: Elements within 5 mm of a constrained node are not counted: the rigid head
 #: cap and the fixed trochanter patch are idealisations whose edges concentrate
 #: strain over about one to two elements (Saint-Venant), not failure of bone.
@@ -351,6 +356,57 @@ def strain_failure_load(risk, volume_m3, reaction_N: float, *, critical_volume_m
             "critical_volume_mm3": critical_volume_m3 * 1e9, "n_failed_elements": k + 1}
 
 
+def connected_failure_load(risk, volume_m3, corners: np.ndarray, reaction_N: float, *, critical_volume_m3: float,
+                           eligible=None) -> dict:
+    """The load at which one CONNECTED region of failed elements (elements
+    sharing a node: ``corners`` (m, 4) their vertex nodes) first reaches
+    ``critical_volume_m3``. Elements fail in the order of their load factor
+    1 / risk (the linear model of :func:`failure_curve`); each failure joins the
+    regions of its nodes (union-find), so scattered elements do not add up to a
+    crack's volume as they do in :func:`strain_failure_load`. Also the number of
+    regions and the summed failed volume at that load."""
+    risk = np.asarray(risk, float)
+    ok = (risk > 0) if eligible is None else (np.asarray(eligible, bool) & (risk > 0))
+    idx = np.flatnonzero(ok)
+    idx = idx[np.argsort(1.0 / risk[idx], kind="stable")]
+    corners = np.asarray(corners)
+    parent = {}
+    vol = {}
+
+    def find(a):
+        root = a
+        while parent[root] != root:
+            root = parent[root]
+        while parent[a] != root:  # path compression
+            parent[a], a = root, parent[a]
+        return root
+
+    summed = 0.0
+    for n_failed, e in enumerate(idx, start=1):
+        nodes = [int(v) for v in corners[e]]
+        roots = set()
+        for v in nodes:
+            if v not in parent:
+                parent[v], vol[v] = v, 0.0
+            roots.add(find(v))
+        r0 = min(roots)
+        total = float(volume_m3[e]) + sum(vol[r] for r in roots)
+        for r in roots:
+            parent[r] = r0
+        vol[r0] = total
+        summed += float(volume_m3[e])
+        if total >= critical_volume_m3 * (1 - 1e-12):
+            s = 1.0 / risk[e]
+            regions = len({find(int(v)) for k in idx[:n_failed] for v in corners[k]})
+            return {"load_factor": float(s), "failure_load_N": float(s * reaction_N),
+                    "critical_volume_mm3": critical_volume_m3 * 1e9, "n_failed_elements": n_failed,
+                    "region_volume_mm3": total * 1e9, "summed_failed_volume_mm3": summed * 1e9,
+                    "n_regions": int(regions)}
+    raise GeometryError(f"no connected region of eligible elements reaches the failure volume "
+                        f"({critical_volume_m3 * 1e9:g} mm3; the largest holds {max(vol.values(), default=0) * 1e9:.1f}"
+                        " mm3): lower [fall] failure_volume_mm3 or set failure_volume_connected = false")
+
+
 def classify_fall_strength(load_N: float, sex: str | None = None) -> dict:
     """The load against the published side-fall strengths (Eckstein 2004;
     Keaveny 2020's fragile thresholds; sex None: both thresholds)."""
@@ -424,6 +480,12 @@ def run_fall(ctx) -> dict:
         eligible &= surface_elements(mesh.cells, F)
     F_ref = bal["moved_force_magnitude_N"]
     fail = strain_failure_load(risk, vol, F_ref, critical_volume_m3=f.failure_volume_mm3 * 1e-9, eligible=eligible)
+    if f.failure_volume_connected:  # one region of failed elements, not failures anywhere summed
+        summed = {k: fail[k] for k in ("load_factor", "failure_load_N", "n_failed_elements")}
+        con = connected_failure_load(risk, vol, mesh.cells[:, :4], F_ref,
+                                     critical_volume_m3=f.failure_volume_mm3 * 1e-9, eligible=eligible)
+        fail.update(con)
+        fail["summed_volume_criterion"] = summed
     fail["failure_displacement_mm"] = fail["load_factor"] * delta * 1e3
     fail["mode"] = _failure_mode(strain, risk, eligible, fail["load_factor"], f)
     cls_fail = classify_fall_strength(fail["failure_load_N"], f.sex)
@@ -471,7 +533,8 @@ def run_fall(ctx) -> dict:
         "strain_failure": {**fail, "tension_limit": f.tension_limit, "compression_limit": f.compression_limit,
                            "exclude_near_supports_mm": f.exclude_near_supports_mm,
                            "eligible_volume_mm3": float(vol[eligible].sum() * 1e9),
-                           "criterion": (f"load at which the summed volume of elements (centroid strains) whose "
+                           "criterion": (f"load at which the {REGION_WORDS[f.failure_volume_connected]} "
+                                         "of elements (centroid strains) whose "
                                          f"risk factor max(e1/{f.tension_limit:g}, -e3/{f.compression_limit:g}) "
                                          f">= 1 reaches {f.failure_volume_mm3:g} mm3, elements within "
                                          f"{f.exclude_near_supports_mm:g} mm of the constrained nodes excluded, "
@@ -556,6 +619,12 @@ def _write_summary_csv(path: Path, r: dict) -> None:
         ("reaction imbalance head vs trochanter (force)", rea["force_imbalance_rel"], "relative", "check"),
         ("strain-based failure load", fl["failure_load_N"] / 1e3, "kN", fl["criterion"]),
         ("first-element failure load", fl["first_element_load_N"] / 1e3, "kN", "Schileo 2008's first-point rule"),
+    ]
+    if "summed_volume_criterion" in fl:
+        rows.append(("strain-based failure load, failed volume summed anywhere",
+                     fl["summed_volume_criterion"]["failure_load_N"] / 1e3, "kN",
+                     f"the same volume over scattered elements ({fl['n_regions']} regions at the connected load)"))
+    rows += [
         ("failure mode", fl["mode"]["mode"], "", "ours"),
         ("classification (strain-based load)", cl["strain_failure_load"]["classification"], "", "ours"),
         ("Eckstein 2004 z-score (strain-based load)", cl["strain_failure_load"]["eckstein2004_z"], "SD",
@@ -588,7 +657,11 @@ def _write_report(d: Path, r: dict, mesh, fields, load_N, vol_m3, f) -> list[str
     ax[0].plot(load_N / 1e3, vol_m3 * 1e9, color="k", lw=1.5)
     ax[0].axhline(f.failure_volume_mm3, color="0.5", ls=":", lw=1)
     fl = r["strain_failure"]["failure_load_N"] / 1e3
-    ax[0].axvline(fl, color="tab:red", lw=1.5, label=f"ours: strain-based {fl:.2f} kN")
+    ax[0].axvline(fl, color="tab:red", lw=1.5, label=f"ours: strain-based {fl:.2f} kN"
+                  + (" (one connected region)" if "summed_volume_criterion" in r["strain_failure"] else ""))
+    if "summed_volume_criterion" in r["strain_failure"]:
+        fs = r["strain_failure"]["summed_volume_criterion"]["failure_load_N"] / 1e3
+        ax[0].axvline(fs, color="tab:red", ls=":", lw=1, label=f"volume summed anywhere: {fs:.2f} kN")
     ax[0].axvline(r["reaction"]["moved_force_magnitude_N"] / 1e3, color="tab:blue", lw=1.5,
                   label=f"ours: reaction at 4 % ({r['reaction']['moved_force_magnitude_N'] / 1e3:.1f} kN)")
     ax[0].axvspan(3.9 - 1.7, 3.9 + 1.7, color="tab:green", alpha=0.15, label="Eckstein 2004: 3.9 ± 1.7 kN")

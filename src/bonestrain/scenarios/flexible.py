@@ -109,7 +109,7 @@ def joint_spiders(lm, lh):
 
 
 def ritz_body(K, M, basis0: np.ndarray, *, n_constraint: int, n_normal: int, interface: dict,
-              fixed_interface_hz: np.ndarray, drop: float = RITZ_DROP_FRACTION):
+              fixed_interface_hz: np.ndarray, drop: float = RITZ_DROP_FRACTION, K_basis0: np.ndarray | None = None):
     """Orthonormalised reduced body of (K, M) on the span of ``basis0`` (3n, r0):
     M-orthonormalise (dependent vectors dropped), then diagonalise the reduced
     K. Returns a ``CraigBamptonBody`` whose coordinates are the free body's
@@ -118,7 +118,9 @@ def ritz_body(K, M, basis0: np.ndarray, *, n_constraint: int, n_normal: int, int
     there are no Craig-Bampton coordinates to map to), so that ``static``,
     ``transient`` and ``participation_by_group`` (one group per mode) apply and
     the interface methods refuse: the static vectors move the interface
-    patches, so no coordinate is a joint centre's motion."""
+    patches, so no coordinate is a joint centre's motion.
+    ``K_basis0``: K @ basis0 when the caller knows it (a static answer's is its
+    load: K u = f), saving the sparse product."""
     import scipy.linalg as sla
     from ..fe.craig_bampton import CraigBamptonBody
     # each vector to unit M-norm first (unit moment, force and inertial cases differ by
@@ -126,7 +128,7 @@ def ritz_body(K, M, basis0: np.ndarray, *, n_constraint: int, n_normal: int, int
     # one sparse product with M and one with K (scipy's are single-threaded), the
     # rest small dense algebra and one final basis product
     G0 = basis0.T @ (M @ basis0)
-    K0 = basis0.T @ (K @ basis0)
+    K0 = basis0.T @ (K @ basis0 if K_basis0 is None else K_basis0)
     norm = np.sqrt(np.clip(np.diag(G0), 0, None))
     nz = norm > 0
     S = np.diag(1 / norm[nz])
@@ -159,11 +161,14 @@ def deforming_cases(unit_loads: np.ndarray, inertial_forces: np.ndarray | None,
 
 
 def flexible_body(K, M, points, spiders, *, cutoff_hz: float, max_modes: int,
-                  static_vectors: np.ndarray | None, backend=None, progress=None):
+                  static_vectors: np.ndarray | None, static_loads: np.ndarray | None = None,
+                  backend=None, progress=None):
     """Craig-Bampton basis (constraint modes + fixed-interface modes <= cutoff,
     at most ``max_modes``) plus ``static_vectors`` (3n, k: the inertia-relief
     answers of the deforming unit cases, ``deforming_cases``), as a Ritz body of
-    the unconstrained (K, M). Returns (body, info)."""
+    the unconstrained (K, M). ``static_loads`` (3n, k): K @ static_vectors,
+    known without the product for static answers (the balanced load: applied +
+    d'Alembert + the determinate support's ~0 reactions). Returns (body, info)."""
     from ..fe.craig_bampton import craig_bampton
     t0 = time.perf_counter()
     cb = craig_bampton(K, M, points, spiders, n_modes=max_modes, orthonormalise=False, backend=backend,
@@ -174,9 +179,12 @@ def flexible_body(K, M, points, spiders, *, cutoff_hz: float, max_modes: int,
     cols = [cb.basis[:, :nb + n_keep]]
     if static_vectors is not None:
         cols.append(np.asarray(static_vectors, float))
+    K_cols = None
+    if static_vectors is not None and static_loads is not None:
+        K_cols = np.hstack([K @ cols[0], np.asarray(static_loads, float)])
     body, dropped = ritz_body(K, M, np.hstack(cols), n_constraint=nb, n_normal=n_keep,
                               interface={s.name: s.point for s in spiders},
-                              fixed_interface_hz=f_fixed[:n_keep])
+                              fixed_interface_hz=f_fixed[:n_keep], K_basis0=K_cols)
     info = {"n_constraint_modes": nb, "n_fixed_interface_modes": n_keep,
             "fixed_interface_frequencies_hz": f_fixed[:n_keep].tolist(),
             "fixed_interface_modes_computed": int(len(f_fixed)),
@@ -304,15 +312,26 @@ def flexible_stage(ctx, fe) -> list[str]:
     mesh, mat, lm, lh, sol = fe.mesh, fe.mat, fe.lm, fe.lh, fe.sol
     # the static stage's K and consistent M (coupling/boundary.solve_load_model)
     t0 = time.perf_counter()
-    D = mat.elasticity_matrices() if hasattr(mat, "elasticity_matrices") else isotropic_D(mat.E, mat.nu)
-    K = stiffness_matrix(mesh.points, mesh.cells, D)
-    M = mass_matrix(mesh.points, mesh.cells, lm.density)
+    kept = getattr(sol, "matrices", None)
+    if kept is not None and kept[1] is not None:
+        K, M = kept  # solved in this run: the very matrices of the unit solutions
+    else:  # the unit solutions came from the stage cache
+        D = mat.elasticity_matrices() if hasattr(mat, "elasticity_matrices") else isotropic_D(mat.E, mat.nu)
+        K = stiffness_matrix(mesh.points, mesh.cells, D)
+        M = mass_matrix(mesh.points, mesh.cells, lm.density)
     t_asm = time.perf_counter() - t0
     spiders = joint_spiders(lm, lh)
     deform = deforming_cases(lm.unit_loads, sol.inertial_forces)
+    # K U = the balanced load of each case (inertia relief's determinate support
+    # reacts ~0): the Ritz stiffness without a sparse product over 200 columns
+    balanced = None
+    if dy.residual_vectors:
+        balanced = lm.unit_loads[:, deform] + sol.inertial_forces[:, deform]
+        if getattr(sol, "reactions", None) is not None:
+            balanced = balanced + sol.reactions[:, deform]
     body, info = flexible_body(K, M, mesh.points, spiders, cutoff_hz=dy.modes_cutoff_hz, max_modes=dy.max_modes,
                                static_vectors=sol.U[:, deform] if dy.residual_vectors else None,
-                               backend=st.run.solver, progress=say)
+                               static_loads=balanced, backend=st.run.solver, progress=say)
     info["n_relieved_rigid_cases"] = int((~deform).sum())
     if info["cap_reached"]:
         ctx.warn(f"[dynamics] max_modes = {dy.max_modes}: all computed fixed-interface modes lie below the cut-off "
