@@ -1,4 +1,6 @@
-"""Mesh convergence of the strain sites on the LHDL tibia (walk1: the demo study).
+"""Mesh convergence of the strain sites on the LHDL tibia (walk1: the demo study),
+or of another shipped study's sites (``--study walk1_lhdl_femur``: seed 002's
+mid-neck ring and the proximal lateral femur).
 
 The demo study (examples/walk1_lhdl_tibia.toml) run by ``bonestrain run`` at each
 tet10 mesh size (the loads come from the stage cache after the first size); at
@@ -37,15 +39,19 @@ MEASURES = ("e_max_principal", "e_min_principal", "gamma_max")
 KEYS = ("peak_e_max_principal_ue", "peak_e_min_principal_ue", "peak_gamma_max_ue")
 
 
-def one_size(size_mm: float, work: Path, cache: Path) -> dict:
+def one_size(size_mm: float, work: Path, cache: Path, study: str = "walk1_lhdl_tibia") -> dict:
     t0 = time.perf_counter()
-    st = load_study(example_path("walk1_lhdl_tibia"), [f"mesh.size_mm={size_mm}", "mesh.order=2",
-                                                        "boundary.compare=[]", "output.fields='none'",
-                                                        "output.report=false", "post.legacy_node_sites=true"])
+    sets = [f"mesh.size_mm={size_mm}", "mesh.order=2", "boundary.compare=[]", "output.fields='none'",
+            "output.report=false"]
+    tibia = "tibia" in study
+    if tibia:
+        sets.append("post.legacy_node_sites=true")
+    st = load_study(example_path(study), sets)
     out = run_study(st, work / f"m{size_mm:g}", cache_dir=cache)
     s = json.loads((out / "results/summary.json").read_text())
     return {"new": {k: tuple(v[m] for m in KEYS) for k, v in s["sites"].items()},
-            "old": {k: tuple(v[m] for m in KEYS) for k, v in s["sites_4node_legacy"].items()},
+            "old": ({k: tuple(v[m] for m in KEYS) for k, v in s["sites_4node_legacy"].items()} if tibia else {}),
+            "sections": s.get("checks", {}).get("sections_vs_statics"),
             "points": {k: np.asarray(v) for k, v in s["site_points_body_m"].items()},
             "n_dof": s["model"]["n_dof"], "n_cells": s["model"]["n_elements"], "seconds": time.perf_counter() - t0,
             "rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6}
@@ -71,19 +77,23 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="4,3,2.5", help="mesh sizes in mm, coarse to fine")
     ap.add_argument("--fine", action="store_true", help="add 2 mm")
+    ap.add_argument("--study", default="walk1_lhdl_tibia",
+                    help="a shipped example (walk1_lhdl_femur: the femoral neck ring and PLF)")
     a = ap.parse_args(argv)
     sizes = [float(s) for s in a.sizes.split(",")] + ([2.0] if a.fine else [])
     res = {}
     with tempfile.TemporaryDirectory() as work:
         for size in sizes:
-            res[size] = one_size(size, Path(work), Path(work) / "cache")
+            res[size] = one_size(size, Path(work), Path(work) / "cache", a.study)
             print(f"# {size:g} mm tet10: {res[size]['n_cells']} cells, {res[size]['n_dof']} DOF, "
                   f"{res[size]['seconds']:.0f} s, peak RSS {res[size]['rss_gb']:.1f} GB", flush=True)
+            print(f"#   sections vs statics: {json.dumps(res[size]['sections'], default=str)[:400]}", flush=True)
     ref = sizes[-1]
     print("\n## gauges (5 mm discs; ST 16 x 8 mm staple), peak over the gait cycle, microstrain")
     print(table(res, "new"))
-    print("\n## old node sites (4 nodes; ST 8 nodes), same solutions")
-    print(table(res, "old"))
+    if res[ref]["old"]:
+        print("\n## old node sites (4 nodes; ST 8 nodes), same solutions")
+        print(table(res, "old"))
     print("\n## site points: distance to the finest mesh's point (mm)")
     for site in res[ref]["points"]:
         dist = [np.linalg.norm(res[s]["points"][site] - res[ref]["points"][site]) * 1e3 for s in sizes]

@@ -112,7 +112,7 @@ def _msk_key_parts(ctx: RunContext) -> dict:
     for table, key in (("subject", "model"), ("trial", "coordinates"), ("trial", "markers"),
                        ("trial", "setup_inverse_kinematics"), ("trial", "external_loads"), ("trial", "grf"),
                        ("msk", "setup_static_optimization"), ("msk", "setup_joint_reaction"), ("msk", "setup_cmc")):
-        if getattr(getattr(st, table), key) is not None:
+        if getattr(getattr(st, table), key) not in (None, "generate"):  # setup_cmc = "generate": no file
             files[key] = ctx.input_file(key, st.path(table, key))
     if st.trial.external_loads is not None:
         from .msk.grf import external_loads_grf_file
@@ -327,10 +327,13 @@ def run_msk_chain(ctx: RunContext) -> tuple[LoadHistory, dict]:
     if st.msk.load_carriage_bw > 0:
         from .msk.load_carriage import add_carried_load
         model = add_carried_load(model, work / "model_with_load.osim", st.msk.load_carriage_bw, mode="mass")
+    cmc_setup = st.path("msk", "setup_cmc") if st.msk.setup_cmc not in (None, "generate") else None
+    if st.msk.so == "cmc" and st.msk.setup_cmc == "generate":
+        cmc_setup, actuators = _generated_cmc_setup(ctx, model, coordinates, external_loads, g, plates, t0, t1, info)
     lh = bone_load_history(model, coordinates, external_loads, actuators, t0, t1, work,
                            jr_setup=st.path("msk", "setup_joint_reaction"),
                            so_setup=st.path("msk", "setup_static_optimization") if st.msk.setup_static_optimization else None,
-                           cmc_setup=st.path("msk", "setup_cmc") if st.msk.setup_cmc else None,
+                           cmc_setup=cmc_setup,
                            so_method=st.msk.so, activation_exponent=st.msk.activation_exponent,
                            body=st.body, joints=joints, muscles=tuple(st.msk.muscles) if st.msk.muscles else None,
                            lowpass_hz=st.trial.lowpass_hz, progress=say)
@@ -344,6 +347,26 @@ def run_msk_chain(ctx: RunContext) -> tuple[LoadHistory, dict]:
                  "model": str(model), "grf": str(grf_path)})
     shutil.rmtree(work / "so" / "tmp", ignore_errors=True)
     return lh, info
+
+
+def _generated_cmc_setup(ctx: RunContext, model, coordinates, external_loads, g, plates, t0, t1, info):
+    """[msk] setup_cmc = "generate": the CMC setup and its actuators from the model
+    and the trial (msk.cmc_setup): residuals sized by the window's peak external
+    force and bounded by the trial's own inverse-dynamics pelvis residuals."""
+    from .msk import cmc_setup as cs
+    from .msk import opensim_run as osr
+    work = ctx.out / "work"
+    keep = (g.time >= t0 - 1e-9) & (g.time <= t1 + 1e-9)
+    force = sum(np.column_stack([g.column(c) for c in p.force]) for p in plates)
+    peak = float(np.linalg.norm(force[keep], axis=1).max())
+    ident = osr.run_inverse_dynamics(model, coordinates, external_loads, t0, t1, work / "cmc_id",
+                                     lowpass_hz=ctx.study.trial.lowpass_hz)
+    roles = cs.coordinate_roles(osr.load_model(model))
+    setup, actuators, desc = cs.write_cmc_setup(work / "cmc_setup", model, peak,
+                                                id_peaks=cs.root_id_peaks(ident, roles))
+    info["cmc_setup"] = desc
+    ctx.progress(f"CMC setup generated: {len(desc['tracked_coordinates'])} tasks, {len(desc['actuators'])} actuators")
+    return setup, (actuators,)
 
 
 # Plausibility limits of a trial's inputs (each a one-line error unless [run] force):

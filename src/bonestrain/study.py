@@ -30,7 +30,7 @@ the key (``size_mm``); everything inside is SI.
     [msk]
     so = "fast"                        # fast | opensim | cmc
     actuators = ["data:opensim-gait2392/gait2392_SO_Residual_Actuators.xml"]   # or "generate"
-    setup_static_optimization = "..."; setup_joint_reaction = "..."; setup_cmc = "..."
+    setup_static_optimization = "..."; setup_joint_reaction = "..."; setup_cmc = "..." | "generate" (msk.cmc_setup: from the model and trial)
     activation_exponent = 2            # 3: min sum a^3 (seed 003)
     load_carriage_bw = 0.0
     joints = [["knee_r", "child"], ["ankle_r", "parent"]]   # default: from the model's topology
@@ -683,6 +683,8 @@ def parse_study(doc: dict[str, Any], source: str) -> Study:
         for k in keys:
             if (table, k) == ("material", "density_from") and t.density_from == VIRTUAL_DENSITY:
                 continue  # no file: the virtual density of bonestrain.materials.virtual_density
+            if (table, k) == ("msk", "setup_cmc") and t.setup_cmc == "generate":
+                continue  # no file: msk.cmc_setup writes the setup from the model and the trial
             if getattr(t, k, None) is not None:
                 st.path(table, k)
     if st.msk is not None and isinstance(st.msk.actuators, list):

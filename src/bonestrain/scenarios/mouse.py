@@ -726,6 +726,11 @@ def section_results(mm: MouseModel, sec: VoxelSection, D: np.ndarray, U: np.ndar
     ss = section_strains_stresses(sec, mm.bone.cells, D, Ut)
     return {"fe": fe, "statics": statics, "check": section_check(fe, statics),
             "min": {k: v.min(axis=0) for k, v in ss.items()}, "max": {k: v.max(axis=0) for k, v in ss.items()},
+            # robust extremes: a section's min/max sit on single voxels of the staircase surface and
+            # move 10-20 % between 60 and 50 um voxels (docs/mouse.md); the 2nd/98th percentiles of
+            # the (equal-area) voxel values do not hang on one voxel
+            "p2": {k: np.percentile(v, ROBUST_PERCENTILES[0], axis=0) for k, v in ss.items()},
+            "p98": {k: np.percentile(v, ROBUST_PERCENTILES[1], axis=0) for k, v in ss.items()},
             "E33": ss["E33"], "area_mm2": sec.area * 1e6, "level_snapped": sec.level_snapped,
             "centroid_m": sec.centroid}
 
@@ -921,6 +926,9 @@ def write_sections_csv(path: Path, res: dict, tps: list, rep_m: dict, rep_n: dic
                 r[f"{key}_min_MPa"], r[f"{key}_max_MPa"] = 1e-6 * float(x["min"][key][k]), 1e-6 * float(x["max"][key][k])
             for key in STRAIN_KEYS:
                 r[f"{key}_min_ue"], r[f"{key}_max_ue"] = 1e6 * float(x["min"][key][k]), 1e6 * float(x["max"][key][k])
+            for key, unit, f in (("E33", "ue", 1e6), ("S33", "MPa", 1e-6)):
+                if "p2" in x:
+                    r[f"{key}_p2_{unit}"], r[f"{key}_p98_{unit}"] = f * float(x["p2"][key][k]), f * float(x["p98"][key][k])
             rm = rep_m.get(tag, {})
             for c, src in (("Mx", "Mx"), ("My", "My"), ("T", "MT")):
                 v = rm.get(src)
