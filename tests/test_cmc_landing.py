@@ -63,3 +63,28 @@ def test_generated_setup_covers_every_free_coordinate(data_root, tmp_path):
     # the setup loads in OpenSim and names its files
     tool = osim.CMCTool(str(setup), False)
     assert tool.getTaskSetFileName() == "cmc_tasks.xml" and tool.getTimeWindow() == pytest.approx(0.01)
+
+
+@pytest.mark.slow
+def test_cmc_tracks_through_the_landing_impact(data_root, tmp_path):
+    """The example's CMC (generated setup, GRFs low-passed at the kinematics'
+    6 Hz) runs through DJ1's GRF peak at 1.46 s, where it stopped with the
+    measured impact ("cannot generate the forces", six setups tried): the knee
+    reaction comes back over the impact. A short window (~2 min here)."""
+    import json
+    import os
+    import subprocess
+    import sys
+    out = tmp_path / "cmc"
+    r = subprocess.run([sys.executable, "-m", "bonestrain.cli", "msk", "example:dropjump_dj1_cmc", "--out", str(out),
+                        "--set", "trial.time=[1.42, 1.50]", "--quiet"], capture_output=True, text=True,
+                       env=dict(os.environ), timeout=1200)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((out / "loads/summary.json").read_text())
+    assert s["grf_lowpass"]["cutoff_hz"] == 6.0
+    assert s["grf_lowpass"]["peak_vertical_N_filtered"] < s["grf_lowpass"]["peak_vertical_N_measured"]
+    t = s["cmc_window_s"]  # what CMC recorded: from 1.45 s (its first 30 ms settle the muscle states)
+    assert t[0] < 1.46 < t[1]
+    # a landing's knee reaction: several body weights (SO on the measured GRFs: 15.6 BW)
+    assert 3.0 < s["peak_joint_reactions_BW"]["walker_knee_r"] < 30.0
+    assert "too short" in s["cmc_tracking"]["note"]  # 50 ms of output: the example's 0.3 s holds the lags

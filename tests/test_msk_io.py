@@ -153,6 +153,43 @@ def test_tracking_check_finds_the_lag_and_units(tmp_path):
     k = r["coordinates"]["knee_angle_r"]
     assert k["lag_s"] == pytest.approx(0.03) and k["r"] > 0.999 and k["ci95"][0] < k["r"] <= k["ci95"][1]
     assert k["unit"] == "deg" and 5 < k["rms_difference"] < 15  # a 30 ms delay of a 40 deg, 1.3 Hz swing
+    # at lag 0 the delayed curve correlates less: cos(2 pi 1.3 Hz 0.03 s) = 0.969 for a pure sine
+    assert k["r_lag0"] == pytest.approx(np.cos(2 * np.pi * 1.3 * 0.03), abs=0.01) and k["r_lag0"] < k["r"]
     assert "lumbar_bending" not in r["coordinates"]
     short = tracking_check(ik, tr, 0.1, 0.2)
     assert "too short" in short["note"]
+
+
+def test_lowpass_grf_filters_forces_not_points(tmp_path):
+    """[trial] grf_lowpass_hz: a 1 kHz plate with a force step gets a smooth
+    rise (no overshoot of a 4th-order zero-lag Butterworth beyond a few %), its
+    free moment filtered the same way, its centre of pressure as measured; the
+    external loads copy points at the filtered file."""
+    from bonestrain.msk.grf import force_plates, lowpass_grf
+    from bonestrain.msk.setup_files import external_loads_with_datafile
+    from bonestrain.msk.storage import write_storage
+    t = np.arange(0, 1.0, 1e-3)
+    fy = np.where(t >= 0.5, 800.0, 0.0)
+    cols = {"ground_force_vx": 0 * t, "ground_force_vy": fy, "ground_force_vz": 0 * t,
+            "ground_force_px": 0.1 + 0.01 * np.sin(7 * t), "ground_force_py": 0 * t, "ground_force_pz": 0 * t,
+            "ground_torque_x": 0 * t, "ground_torque_y": np.where(t >= 0.5, 5.0, 0.0), "ground_torque_z": 0 * t}
+    g = Storage(t, np.column_stack(list(cols.values())), tuple(cols), {}, "grf", "grf.mot")
+    plates = force_plates(g)
+    f = lowpass_grf(g, plates, 6.0)
+    y = f.column("ground_force_vy")
+    # 0.3 s from the step the ringing of the zero-lag 6 Hz filter is below 1 % of the step
+    assert np.allclose(y[t < 0.2], 0.0, atol=8.0) and np.allclose(y[t > 0.8], 800.0, atol=8.0)
+    assert 300 < y[np.searchsorted(t, 0.5)] < 500  # zero lag: half way at the step
+    assert y.max() < 800 * 1.1 and np.abs(np.diff(y)).max() < 0.1 * 800  # no jump left
+    assert np.array_equal(f.column("ground_force_px"), g.column("ground_force_px"))
+    assert f.column("ground_torque_y")[np.searchsorted(t, 0.5)] == pytest.approx(2.5, abs=0.6)
+    uneven = Storage(np.r_[t[:500], t[500:] + 0.0005], g.data, g.labels, {}, "grf", "grf.mot")
+    with pytest.raises(InputError, match="evenly spaced"):
+        lowpass_grf(uneven, plates, 6.0)
+    # the external loads copy
+    mot = write_storage(tmp_path / "grf_lowpass.mot", f.time, f.data, f.labels, name="grf_lowpass")
+    src = tmp_path / "el.xml"
+    src.write_text("<?xml version='1.0'?><OpenSimDocument><ExternalLoads name='x'><objects/>"
+                   "<datafile>orig.mot</datafile></ExternalLoads></OpenSimDocument>")
+    out = external_loads_with_datafile(src, mot, tmp_path / "el_lowpass.xml")
+    assert "<datafile> grf_lowpass.mot </datafile>" in out.read_text() and "orig.mot" in src.read_text()

@@ -123,7 +123,9 @@ def _msk_key_parts(ctx: RunContext) -> dict:
     if st.scale is not None:
         for k in ("setup", "generic_model", "marker_set", "static_markers"):
             files[f"scale_{k}"] = ctx.input_file(f"scale_{k}", st.path("scale", k))
-    return {"files": files, "trial": st.trial.model_dump(exclude={"coordinates", "markers"}),
+    # a key added with a None default stays out of the dump: older cached stages keep their keys
+    new_none = {k for k in ("grf_lowpass_hz",) if getattr(st.trial, k) is None}
+    return {"files": files, "trial": st.trial.model_dump(exclude={"coordinates", "markers"} | new_none),
             "msk": st.msk.model_dump(), "scale_mass": st.scale.mass_kg if st.scale else None,
             "body": st.body, "opensim": _version("opensim"), "force": st.run.force}
 
@@ -293,6 +295,8 @@ def run_msk_chain(ctx: RunContext) -> tuple[LoadHistory, dict]:
     if st.trial.grf is not None:
         from .msk.setup_files import write_external_loads
         external_loads = write_external_loads(work / "external_loads.xml", grf_path, dict(st.trial.grf_bodies))
+    if st.trial.grf_lowpass_hz:
+        g, external_loads = _lowpass_external_loads(ctx, g, plates, grf_path, external_loads, work, info)
     actuators = st.paths("msk", "actuators") if isinstance(st.msk.actuators, list) else None
     if actuators is None:
         from .msk.setup_files import write_reserve_actuators
@@ -347,6 +351,32 @@ def run_msk_chain(ctx: RunContext) -> tuple[LoadHistory, dict]:
                  "model": str(model), "grf": str(grf_path)})
     shutil.rmtree(work / "so" / "tmp", ignore_errors=True)
     return lh, info
+
+
+def _lowpass_external_loads(ctx: RunContext, g, plates, grf_path, external_loads, work: Path, info: dict):
+    """[trial] grf_lowpass_hz: the plates' forces and free moments low-passed
+    (msk.grf.lowpass_grf) into work/grf_lowpass.mot, and the external loads
+    pointing at it. Returns (the filtered storage, the external loads XML)."""
+    from .msk.grf import lowpass_grf
+    from .msk.setup_files import external_loads_with_datafile, write_external_loads
+    from .msk.storage import write_storage
+    st = ctx.study
+    fc = st.trial.grf_lowpass_hz
+    gf = lowpass_grf(g, plates, fc)
+    mot = write_storage(work / "grf_lowpass.mot", gf.time, gf.data, gf.labels, name="grf_lowpass",
+                        in_degrees=g.in_degrees)
+    if st.trial.grf is not None:
+        xml = write_external_loads(work / "external_loads.xml", mot, dict(st.trial.grf_bodies))
+    else:
+        xml = external_loads_with_datafile(external_loads, mot, work / "external_loads_lowpass.xml")
+    fy0 = sum(g.column(p.force[1]) for p in plates)
+    fy1 = sum(gf.column(p.force[1]) for p in plates)
+    info["grf_lowpass"] = {"cutoff_hz": fc, "order": 4, "source": str(grf_path),
+                           "peak_vertical_N_measured": float(np.abs(fy0).max()),
+                           "peak_vertical_N_filtered": float(np.abs(fy1).max()),
+                           "citation": "Kristianslund, Krosshaug & van den Bogert 2012, J Biomech 45:666"}
+    ctx.progress(f"GRF low-passed at {fc:g} Hz: peak vertical {np.abs(fy0).max():.0f} -> {np.abs(fy1).max():.0f} N")
+    return gf, xml
 
 
 def _generated_cmc_setup(ctx: RunContext, model, coordinates, external_loads, g, plates, t0, t1, info):
@@ -468,6 +498,7 @@ def loads_summary(lh: LoadHistory, info: dict, warnings: list) -> dict:
         warnings.append(w)
     if "cmc_tracking" in lh.meta:
         out["cmc_tracking"] = lh.meta["cmc_tracking"]
+        out["cmc_window_s"] = lh.meta.get("cmc_window_s")  # CMC records after its first windows
     diag = lh.meta.get("msk_diagnostics")
     if diag:
         out["msk_diagnostics"] = diag

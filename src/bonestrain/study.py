@@ -134,6 +134,11 @@ class TrialTable(_Table):
     side: Literal["r", "l"] | None = None
     occurrence: Annotated[int, Field(ge=0)] = 0
     lowpass_hz: float = 6.0
+    # the plates' forces and free moments low-passed before the musculoskeletal stage (None: as
+    # measured). The kinematics' cut-off for both avoids the impact artefacts of filtering only the
+    # kinematics (Kristianslund, Krosshaug & van den Bogert 2012, J Biomech 45:666); a landing's CMC
+    # needs it (without it CMC stops at DJ1's impact, issue 11)
+    grf_lowpass_hz: Annotated[float, Field(gt=0)] | None = None
 
     @model_validator(mode="after")
     def _consistent(self):

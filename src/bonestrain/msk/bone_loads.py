@@ -58,12 +58,21 @@ def bone_load_history(model, coordinates, external_loads, actuators, t0: float, 
         # CMC records nothing for its first control windows, and splines of its
         # output are poor at the ends: run it with margins, keep [t0, t1]
         measured = coordinates
+        # not before the data: a trial that starts in contact (DJ1) has no lead to give
+        first = float(read_storage(coordinates).time[0])
+        start = max(t0 - CMC_LEAD_S, first)
         forces_file, coordinates = osr.run_cmc(cmc_setup, model, coordinates, external_loads, actuators,
-                                               t0 - CMC_LEAD_S, t1 + CMC_TAIL_S, work / "cmc",
+                                               start, t1 + CMC_TAIL_S, work / "cmc",
                                                lowpass_hz=lowpass_hz, progress=progress)
         so = read_storage(forces_file)
         # as OpenSim's analyses (the JRA next): from the last sample at or before t0
-        t0 = float(so.time[so.time <= t0 + 1e-9].max())
+        before = so.time[so.time <= t0 + 1e-9]
+        if len(before):
+            t0 = float(before.max())
+        else:  # CMC settles its muscle states over its first windows and records nothing there
+            say(f"CMC's output starts at {so.time[0]:.3f} s, after the window's start {t0:.3f} s (the "
+                f"coordinates begin at {first:.3f} s): the loads start at {so.time[0]:.3f} s")
+            t0 = float(so.time[0])
         so = so.window(t0, t1)
         # CMC's kinematics are already what the forces produce: no further filtering
         lowpass_hz = -1.0
@@ -81,6 +90,7 @@ def bone_load_history(model, coordinates, external_loads, actuators, t0: float, 
         # seed 000's check of the simulated movement: the tracked angles against the measured ones
         from .diagnostics import tracking_check
         lh.meta["cmc_tracking"] = tracking_check(measured, coordinates, t0, t1)
+        lh.meta["cmc_window_s"] = [t0, t1]
     if activations is None:
         activations = _activations_of_run(so_method, work)
     if so_method == "opensim" and activations is not None:

@@ -334,7 +334,7 @@ def _lagged_pearson(a: np.ndarray, b: np.ndarray, max_lag: int) -> tuple[float, 
 
 def tracking_check(ik_path, tracked_path, t0: float, t1: float, *, max_lag: int = TRACKING_MAX_LAG) -> dict:
     """Per coordinate: peak cross-correlation of the tracked (CMC) angle with the
-    measured (IK) one, its lag (s), the Fisher-z 95 % CI, and the RMS difference
+    measured (IK) one, its lag (s), the Fisher-z 95 % CI, r at lag 0 with its CI, and the RMS difference
     (deg or m), for every coordinate in both files moving at least
     TRACKING_MIN_RANGE_DEG (or 2 cm for translations) over [t0, t1]."""
     from ..stats.correlation import fisher_z_ci
@@ -361,7 +361,10 @@ def tracking_check(ik_path, tracked_path, t0: float, t1: float, *, max_lag: int 
             continue
         r, k, n = _lagged_pearson(a, b, max_lag)
         lo_ci, hi_ci = fisher_z_ci(r, n)
+        r0 = float(np.corrcoef(a, b)[0, 1])  # lag 0: what a plot of the two curves shows
+        lo0, hi0 = fisher_z_ci(r0, len(a))
         out[lab] = {"r": round(r, 4), "lag_s": k / TRACKING_RATE_HZ, "ci95": [round(lo_ci, 4), round(hi_ci, 4)],
+                    "r_lag0": round(r0, 4), "ci95_lag0": [round(lo0, 4), round(hi0, 4)],
                     "rms_difference": float(np.sqrt(np.mean((a - b) ** 2))), "unit": "deg" if rot else "m"}
     return {"method": f"cross-correlation within +-{max_lag} lags of {1 / TRACKING_RATE_HZ:g} s (seed 000), "
                       "Fisher-z 95 % CI (seed 001 Eq 2.10), linear lags",

@@ -234,6 +234,28 @@ def peak_external_force(grf: Storage, plates: list[ForcePlateColumns], t0: float
     return float(np.linalg.norm(f, axis=1).max())
 
 
+def lowpass_grf(grf: Storage, plates: list[ForcePlateColumns], cutoff_hz: float, order: int = 4) -> Storage:
+    """Every plate's force and free moment low-passed (zero-lag Butterworth of
+    ``order``, msk.signal.lowpass); centres of pressure as measured (a COP is
+    undefined where the force vanishes, and a filtered force ramps into contact
+    with the measured point). Kristianslund et al. 2012: the same cut-off as the
+    kinematics keeps impact moments free of the artefact of mismatched filters."""
+    from .signal import lowpass
+    dt = np.diff(grf.time)
+    if len(dt) < 2 * order or not np.all(dt > 0):
+        raise InputError(f"{grf.source or grf.name}: GRF time not increasing or too short to low-pass")
+    rate = 1.0 / float(np.median(dt))
+    if np.ptp(dt) > 1e-3 * np.median(dt):
+        raise InputError(f"{grf.source or grf.name}: GRF samples are not evenly spaced "
+                         f"({dt.min():.6g}-{dt.max():.6g} s): [trial] grf_lowpass_hz needs a uniform rate")
+    data = np.array(grf.data, float, copy=True)
+    for p in plates:
+        for c in (*p.force, *p.torque):
+            j = grf.labels.index(c)
+            data[:, j] = lowpass(data[:, j], rate, cutoff_hz, order, name=f"{grf.source or grf.name}: {c}")
+    return Storage(grf.time.copy(), data, tuple(grf.labels), dict(grf.header), grf.name, grf.source)
+
+
 def scaled_grf(grf: Storage, plates: list[ForcePlateColumns], factor: float) -> Storage:
     """Seed 003's load carriage without loaded-walking GRFs: every plate's force
     and free moment times ``factor`` (1 + the carried fraction of body weight),

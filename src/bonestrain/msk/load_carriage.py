@@ -59,17 +59,11 @@ def write_scaled_grf(grf_path, out_path, factor: float) -> Path:
 def write_scaled_external_loads(xml_path, out_dir, factor: float) -> Path:
     """An external loads XML like ``xml_path`` whose <datafile> is a copy of its
     GRF storage scaled by ``factor`` (written beside it in ``out_dir``)."""
-    import xml.etree.ElementTree as ET
     from .grf import external_loads_grf_file
+    from .setup_files import external_loads_with_datafile
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     src = external_loads_grf_file(xml_path)
     tag = f"x{factor:.4f}".replace(".", "p")
     mot = write_scaled_grf(src, out_dir / f"{src.stem}_{tag}.mot", factor)
-    tree = ET.parse(str(xml_path))
-    root = tree.getroot()
-    el = root if root.tag == "ExternalLoads" else root.find(".//ExternalLoads")
-    el.find("datafile").text = f" {mot.name} "  # relative to the XML's folder, as OpenSim resolves it
-    out = out_dir / f"{Path(xml_path).stem}_{tag}.xml"
-    tree.write(str(out), encoding="UTF-8", xml_declaration=True)
-    return out
+    return external_loads_with_datafile(xml_path, mot, out_dir / f"{Path(xml_path).stem}_{tag}.xml")

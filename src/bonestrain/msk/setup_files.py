@@ -75,3 +75,21 @@ def write_reserve_actuators(path: str | Path, model_path: str | Path, *, residua
         raise ModelError(f"{model_path}: no coordinate left to actuate with reserves")
     out.printToXML(str(path))
     return Path(path)
+
+
+def external_loads_with_datafile(xml_path: str | Path, mot_path: str | Path, out_path: str | Path) -> Path:
+    """A copy of the external loads XML ``xml_path`` whose <datafile> is
+    ``mot_path`` (named relative to ``out_path``'s folder, as OpenSim resolves
+    it; ``mot_path`` must lie in that folder)."""
+    import xml.etree.ElementTree as ET
+    mot_path, out_path = Path(mot_path), Path(out_path)
+    if mot_path.resolve().parent != out_path.resolve().parent:
+        raise ValueError(f"{mot_path}: must lie beside {out_path}")
+    tree = ET.parse(str(xml_path))
+    root = tree.getroot()
+    el = root if root.tag == "ExternalLoads" else root.find(".//ExternalLoads")
+    if el is None or el.find("datafile") is None:
+        raise InputError(f"{xml_path}: no ExternalLoads <datafile>")
+    el.find("datafile").text = f" {mot_path.name} "
+    tree.write(str(out_path), encoding="UTF-8", xml_declaration=True)
+    return out_path

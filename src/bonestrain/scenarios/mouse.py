@@ -901,6 +901,9 @@ def run_mouse(ctx) -> dict:
 # ---------------------------------------------------------------------------
 # tables, mesh, figures, report
 # ---------------------------------------------------------------------------
+# robust section extremes (section_results): the 2nd and 98th percentiles of the voxel values, a
+# choice of this module (one voxel of a ~200-voxel cortical section is 0.5 %)
+ROBUST_PERCENTILES = (2.0, 98.0)
 STRAIN_KEYS = ("E11", "E22", "E33", "E12", "E13", "E23")
 STRESS_KEYS = ("S11", "S22", "S33", "S12", "S13", "S23")
 
