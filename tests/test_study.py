@@ -149,3 +149,18 @@ def test_msk_study_cmc_route(data_root, tmp_path):
     # same size of knee load (CMC adds activation dynamics and co-contraction)
     k_cmc, k_so = s["peak_joint_reactions_BW"]["knee_r"], s_so["peak_joint_reactions_BW"]["knee_r"]
     assert 0.6 * k_so < k_cmc < 1.6 * k_so
+
+
+def test_every_shipped_example_parses(data_root):
+    """Every study in examples/ validates (schema, paths resolved through the
+    data registry) before any work: a shipped example with a stale key fails here,
+    not in a user's first run."""
+    from pathlib import Path
+
+    import bonestrain
+    from bonestrain.study import load_study
+    files = sorted((Path(bonestrain.__file__).parent / "examples").glob("*.toml"))
+    assert len(files) >= 13
+    for f in files:
+        st = load_study(f)
+        assert st.study.name == f.stem, f
