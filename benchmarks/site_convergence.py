@@ -39,10 +39,10 @@ MEASURES = ("e_max_principal", "e_min_principal", "gamma_max")
 KEYS = ("peak_e_max_principal_ue", "peak_e_min_principal_ue", "peak_gamma_max_ue")
 
 
-def one_size(size_mm: float, work: Path, cache: Path, study: str = "walk1_lhdl_tibia") -> dict:
+def one_size(size_mm: float, work: Path, cache: Path, study: str = "walk1_lhdl_tibia", extra=()) -> dict:
     t0 = time.perf_counter()
     sets = [f"mesh.size_mm={size_mm}", "mesh.order=2", "boundary.compare=[]", "output.fields='none'",
-            "output.report=false"]
+            "output.report=false", *extra]
     tibia = "tibia" in study
     if tibia:
         sets.append("post.legacy_node_sites=true")
@@ -79,12 +79,13 @@ def main(argv=None):
     ap.add_argument("--fine", action="store_true", help="add 2 mm")
     ap.add_argument("--study", default="walk1_lhdl_tibia",
                     help="a shipped example (walk1_lhdl_femur: the femoral neck ring and PLF)")
+    ap.add_argument("--set", action="append", default=[], help="a study override, as bonestrain run --set")
     a = ap.parse_args(argv)
     sizes = [float(s) for s in a.sizes.split(",")] + ([2.0] if a.fine else [])
     res = {}
     with tempfile.TemporaryDirectory() as work:
         for size in sizes:
-            res[size] = one_size(size, Path(work), Path(work) / "cache", a.study)
+            res[size] = one_size(size, Path(work), Path(work) / "cache", a.study, a.set)
             print(f"# {size:g} mm tet10: {res[size]['n_cells']} cells, {res[size]['n_dof']} DOF, "
                   f"{res[size]['seconds']:.0f} s, peak RSS {res[size]['rss_gb']:.1f} GB", flush=True)
             print(f"#   sections vs statics: {json.dumps(res[size]['sections'], default=str)[:400]}", flush=True)
