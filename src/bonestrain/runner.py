@@ -385,10 +385,9 @@ def _generated_cmc_setup(ctx: RunContext, model, coordinates, external_loads, g,
     force and bounded by the trial's own inverse-dynamics pelvis residuals."""
     from .msk import cmc_setup as cs
     from .msk import opensim_run as osr
+    from .msk.grf import peak_external_force
     work = ctx.out / "work"
-    keep = (g.time >= t0 - 1e-9) & (g.time <= t1 + 1e-9)
-    force = sum(np.column_stack([g.column(c) for c in p.force]) for p in plates)
-    peak = float(np.linalg.norm(force[keep], axis=1).max())
+    peak = peak_external_force(g, plates, t0, t1)
     ident = osr.run_inverse_dynamics(model, coordinates, external_loads, t0, t1, work / "cmc_id",
                                      lowpass_hz=ctx.study.trial.lowpass_hz)
     roles = cs.coordinate_roles(osr.load_model(model))
