@@ -183,7 +183,11 @@ def test_lowpass_grf_filters_forces_not_points(tmp_path):
     assert y.max() < 800 * 1.1 and np.abs(np.diff(y)).max() < 0.1 * 800  # no jump left
     assert np.array_equal(f.column("ground_force_px"), g.column("ground_force_px"))
     assert f.column("ground_torque_y")[np.searchsorted(t, 0.5)] == pytest.approx(2.5, abs=0.6)
-    uneven = Storage(np.r_[t[:500], t[500:] + 0.0005], g.data, g.labels, {}, "grf", "grf.mot")
+    # times rounded to 0.1 ms (walk1's 600 Hz file: steps of 1.6 and 1.7 ms) are a uniform rate
+    rounded = Storage(np.round(np.arange(len(t)) / 600.0, 4), g.data, g.labels, {}, "grf", "grf.mot")
+    assert np.ptp(np.diff(rounded.time)) > 5e-5 and lowpass_grf(rounded, plates, 6.0).data.shape == g.data.shape
+    keep = np.r_[0:500, 520:len(t)]  # 20 samples missing: a gap
+    uneven = Storage(t[keep], g.data[keep], g.labels, {}, "grf", "grf.mot")
     with pytest.raises(InputError, match="evenly spaced"):
         lowpass_grf(uneven, plates, 6.0)
     # the external loads copy

@@ -244,10 +244,15 @@ def lowpass_grf(grf: Storage, plates: list[ForcePlateColumns], cutoff_hz: float,
     dt = np.diff(grf.time)
     if len(dt) < 2 * order or not np.all(dt > 0):
         raise InputError(f"{grf.source or grf.name}: GRF time not increasing or too short to low-pass")
-    rate = 1.0 / float(np.median(dt))
-    if np.ptp(dt) > 1e-3 * np.median(dt):
-        raise InputError(f"{grf.source or grf.name}: GRF samples are not evenly spaced "
-                         f"({dt.min():.6g}-{dt.max():.6g} s): [trial] grf_lowpass_hz needs a uniform rate")
+    # uniform up to the file's printed precision (walk1's 600 Hz times are rounded to 0.1 ms, so
+    # successive steps read 1.6 or 1.7 ms): every time within a quarter sample of the uniform grid
+    h = float(grf.time[-1] - grf.time[0]) / (len(grf.time) - 1)
+    off = np.abs(grf.time - (grf.time[0] + h * np.arange(len(grf.time)))).max()
+    if off > 0.25 * h:
+        raise InputError(f"{grf.source or grf.name}: GRF samples are not evenly spaced (a time {off:.3g} s off "
+                         f"the uniform {1 / h:.4g} Hz grid: a gap or a jump): [trial] grf_lowpass_hz needs a "
+                         "uniform rate")
+    rate = 1.0 / h
     data = np.array(grf.data, float, copy=True)
     for p in plates:
         for c in (*p.force, *p.torque):
