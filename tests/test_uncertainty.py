@@ -198,7 +198,7 @@ def test_stage_with_muscle_redundancy_on_walk1(data_root, tmp_path):
     u = s["uncertainty"]
     red = u["muscle_redundancy"]
     assert red["sampled"] and red["frames_sampled"] == red["frames"] == 7
-    assert red["max_equality_violation_rel"] < 1e-9 and red["null_space_dim_max"] == 75
+    assert red["max_equality_violation_rel"] < 1e-9 and red["null_space_dim_max"] == red["actuators"] - 23  # gait2392: 23 coordinates, G of full row rank
     knee = red["knee_r_resultant"]
     lo, mid, hi = knee["at_peak_frame_p2.5_p50_p97.5_N"]
     assert lo < mid < hi

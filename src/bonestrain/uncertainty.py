@@ -392,8 +392,13 @@ def redundancy_source(ctx, fe):
     expect = Storage(lh.time, lh.muscle_force.T, tuple(lh.muscle_names), {}, "load history", "load history")
     fs = rd.feasible_sets(model, coords, ext, acts, lh.time, lowpass_hz=st.trial.lowpass_hz,
                           activation_exponent=st.msk.activation_exponent, expect_forces=expect)
-    joints = [(j, lh.meta.get("joint_sides", {}).get(j, "child" if k == 0 else "parent"))
-              for k, j in enumerate(lh.joint_names)]
+    sides = lh.meta.get("joint_sides", {})
+    if any(j not in sides for j in lh.joint_names):  # which body a reaction acts on: never guessed
+        from .errors import ModelError
+        raise ModelError(f"{st.source}: the load history does not say on which side of "
+                         f"{', '.join(j for j in lh.joint_names if j not in sides)} its reaction acts (an older "
+                         "cached history): rerun with --no-cache for the muscle redundancy")
+    joints = [(j, sides[j]) for j in lh.joint_names]
     W, frozen = rd.joint_reaction_maps(model, coords, lh.time, body=lh.body, joints=joints,
                                        joint_points=lh.joint_point, actuators=fs.actuators, actuator_files=acts,
                                        lowpass_hz=st.trial.lowpass_hz)
