@@ -237,3 +237,26 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
     assert flag == "False"
     # 64 MB is 16384 pages of 4 kB, or 32 huge pages: at least 32 faults without the tuning
     assert int(faults) < 16 and int(plain) >= 32, (tuned, plain)
+
+
+def test_released_heap_memory_goes_back_to_the_system():
+    """Issue 22 (core/memory.py): with the tuned allocator, big temporaries
+    come from the heap; freed under a live block they stay resident until
+    ``release_free_memory`` (malloc_trim) hands their pages back."""
+    import subprocess
+    import sys
+    code = """
+import numpy as np
+from bonestrain.core.memory import release_free_memory, tune_allocator
+tune_allocator()
+def rss():
+    return int([ln for ln in open('/proc/self/status') if ln.startswith('VmRSS')][0].split()[1]) // 1024
+big = [np.ones(8 * 2**20) for _ in range(8)]  # 8 x 64 MB from the heap
+pin = np.ones(1000)  # a live block above them keeps the heap's top from shrinking
+del big
+before = rss()
+print(before, rss() if not release_free_memory() else rss())
+"""
+    before, after = map(int, subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                            check=True).stdout.split())
+    assert before - after >= 400, (before, after)  # of the 512 MB freed

@@ -209,6 +209,42 @@ def test_many_cases_in_wide_blocks_and_the_residual_probe():
     assert np.abs(U - sol.U).max() <= 1e-9 * np.abs(sol.U).max()
 
 
+def test_solve_and_release_gives_the_same_answer_and_frees_the_factor():
+    """Issue 22: a model solved once frees its factor before the reactions are
+    formed (the unit solve's peak memory); the displacements and reactions are
+    those of a model that keeps it, and a later solve says it was released."""
+    from bonestrain.fe.solvers import SolverError
+    m = tube_mesh(RO, RI, L, 0.008, order=1)
+    K = stiffness_matrix(m.points, m.cells, isotropic_D(np.full(len(m.cells), E), NU))
+    base = np.flatnonzero(m.points[:, 2] < 1e-9)
+    fixed = (3 * base[:, None] + np.arange(3)).ravel()
+    F = np.zeros((K.shape[0], 3))
+    top = np.flatnonzero(m.points[:, 2] > L - 1e-9)
+    F[3 * top + 2, 0], F[3 * top, 1], F[3 * top + 1, 2] = -1.0, 0.5, 0.25
+    kept = StaticModel.build(K, m.points, fixed).solve(F)
+    sm = StaticModel.build(K, m.points, fixed)
+    once = sm.solve(F, release=True)
+    assert np.array_equal(once.U, kept.U) and np.array_equal(once.reactions, kept.reactions)
+    # the reactions balance the load: each case's applied force comes back at the supports
+    assert np.allclose(once.reactions.reshape(-1, 3, 3).sum(axis=0), -F.reshape(-1, 3, 3).sum(axis=0), atol=1e-9)
+    with pytest.raises(SolverError, match="released"):
+        sm.factor.solve(F[sm.free_dofs, 0])
+
+
+def test_assembly_in_chunks_equals_one_chunk(monkeypatch):
+    """Issue 22: the element matrices are formed in chunks of CHUNK_BYTES (the
+    assembly's peak memory); any chunking gives the same matrix to round-off."""
+    from bonestrain.fe import assembly
+    m = tube_mesh(RO, RI, L, 0.008, order=2)
+    D = isotropic_D(np.random.default_rng(3).uniform(5e9, 20e9, len(m.cells)), NU)
+    one = stiffness_matrix(m.points, m.cells, D)
+    monkeypatch.setattr(assembly, "CHUNK_BYTES", 8 * 30 ** 2 * 37)  # 37 tet10 per chunk
+    assert len(list(assembly._chunks(len(m.cells), 30))) > 3
+    many = stiffness_matrix(m.points, m.cells, D)
+    assert (one != many).nnz == 0 or abs(one - many).max() <= 1e-13 * abs(one).max()
+    assert np.array_equal(one.indices, many.indices) and np.array_equal(one.indptr, many.indptr)
+
+
 def test_rbe3_resultant_exact_and_no_stiffness():
     rng = np.random.default_rng(1)
     x = rng.normal(size=(9, 3)) * 0.01

@@ -192,7 +192,7 @@ def solve_load_model(mesh, material, lm, *, backend=None,
         sm = StaticModel.build(K, mesh.points, lm.fixed_dofs, backend=backend)
         say(f"{sm.factor.backend} factorization {sm.factor.factor_seconds:.1f} s; "
             f"solving {lm.unit_loads.shape[1]} unit load cases")
-        sol = sm.solve(lm.unit_loads)
+        sol = sm.solve(lm.unit_loads, release=True)  # solved once: the factor goes before the reactions
         timings.update({"factorization_s": sm.factor.factor_seconds, "solve_all_rhs_s": sol.timings["solve_s"],
                         "substitution_s": sol.timings["substitution_s"],
                         "backend": sm.factor.backend,
@@ -304,25 +304,36 @@ def adjoint_responses(mesh, material, lm, G, *, backend=None) -> tuple[np.ndarra
     at a few gauges (``[material] compare``: 36 rows for six sites against the
     demo's 150 cases). Not for inertia relief, whose relief makes the
     response depend on the load through the mass matrix."""
-    from ..fe.static import StaticModel, resultant_operator
+    from ..fe.solvers import factorize, free_upper
+    from ..fe.static import resultant_operator, supported_dofs
     if lm.description.get("strategy_name") == "inertia_relief":
         raise InputError("adjoint responses need a supported model (not inertia relief)")
     t = time.perf_counter()
     K = load_model_stiffness(mesh, material, lm)
     timings = {"assembly_s": time.perf_counter() - t, "n_dof": int(K.shape[0])}
-    sm = StaticModel.build(K, mesh.points, lm.fixed_dofs, backend=backend)
-    fr, fx = sm.free_dofs, sm.fixed_dofs
+    fx, fr = supported_dofs(K, mesh.points, lm.fixed_dofs)
     P = resultant_operator(mesh.points, lm.held_point)  # (6, 3n)
     G = sp.csr_matrix(G)
     H = (sp.csr_matrix(K)[fx][:, fr].T @ P[:, fx].T).T  # (6, n_free): P_x K_xf
+    if backend == "amg":  # iterative: CG on the free block, as StaticModel builds it
+        from ..fe.static import StaticModel
+        factor = StaticModel.build(K, mesh.points, fx, backend=backend).factor
+    else:
+        K_ff = free_upper(K, fr)
+        # only K_ff is solved with (no residual, no reactions): the full matrix
+        # goes before the factor comes (165 MB off the demo's peak, which is here)
+        del K
+        factor = factorize(K_ff, backend, upper=True)
     rows = np.vstack([G[:, fr].toarray(), H])
     t = time.perf_counter()
-    Y = sm.factor.solve(rows.T)  # (n_free, rows)
+    Y = factor.solve(rows.T)  # (n_free, rows)
+    if hasattr(factor, "release"):
+        factor.release()
     F = lm.unit_loads
     resp = Y.T @ F[fr]
-    timings.update({"factorization_s": sm.factor.factor_seconds, "adjoint_solve_s": time.perf_counter() - t,
+    timings.update({"factorization_s": factor.factor_seconds, "adjoint_solve_s": time.perf_counter() - t,
                     "n_adjoint_rhs": int(rows.shape[0]), "n_unit_cases": int(F.shape[1]),
-                    "backend": sm.factor.backend})
+                    "backend": factor.backend})
     return resp[:G.shape[0]], resp[G.shape[0]:] - P[:, fx] @ F[fx], timings
 
 

@@ -13,7 +13,12 @@ import scipy.sparse as sp
 from ..core.errors import GeometryError, InputError
 from .elements import Element, element_for
 
-CHUNK = 100_000  # elements per chunk: 100k tet4 element matrices are 115 MB
+CHUNK = 100_000  # elements per chunk at most: 100k tet4 element matrices are 115 MB
+#: bytes of one chunk's element-matrix stack (m, 3n, 3n): 100k tet4 or 16k tet10.
+#: The stack, its strain-displacement matrices and its sorted copy are the
+#: assembly's peak memory; all 37k tet10 of the demo in one chunk took 0.8 GB
+#: above the matrix itself (issue 22), three chunks take a third of it
+CHUNK_BYTES = 120e6
 
 
 def shape_gradients(points: np.ndarray, cells: np.ndarray, element: Element, xi: np.ndarray):
@@ -109,9 +114,10 @@ def scatter_blocks(cells, blocks_iter, n_dof) -> sp.csr_matrix:
     return sp.bsr_matrix((acc.transpose(2, 0, 1), cols, indptr), shape=(n_dof, n_dof)).tocsr()
 
 
-def _chunks(m):
-    for s in range(0, m, CHUNK):
-        yield slice(s, min(m, s + CHUNK))
+def _chunks(m, dofs_per_element: int = 12):
+    per = int(max(1, min(CHUNK, CHUNK_BYTES // (8 * dofs_per_element ** 2))))
+    for s in range(0, m, per):
+        yield slice(s, min(m, s + per))
 
 
 def stiffness_matrix(points: np.ndarray, cells: np.ndarray, D: np.ndarray, *,
@@ -132,7 +138,7 @@ def stiffness_matrix(points: np.ndarray, cells: np.ndarray, D: np.ndarray, *,
         return scatter_blocks(cells, hex8_incompatible_blocks(points, cells, D), 3 * len(points))
 
     def blocks():
-        for sl in _chunks(len(cells)):
+        for sl in _chunks(len(cells), 3 * cells.shape[1]):
             dNdx, det = shape_gradients(points, cells[sl], el, el.quad_points)
             B = strain_displacement(dNdx)  # (m, q, 6, 3n)
             wdet = det * el.quad_weights
@@ -186,7 +192,7 @@ def hex8_incompatible_modes(points, cells, D):
 def hex8_incompatible_blocks(points, cells, D):
     """Condensed element matrices K = K_uu - K_ua K_aa^-1 K_au of
     :func:`hex8_incompatible_modes`, chunk by chunk."""
-    for sl in _chunks(len(cells)):
+    for sl in _chunks(len(cells), 24):
         Kuu, Kua, Kaa, _ = hex8_incompatible_modes(points, cells[sl], D[sl])
         yield sl, Kuu - np.matmul(Kua, np.linalg.solve(Kaa, Kua.transpose(0, 2, 1)))
 
@@ -201,7 +207,7 @@ def mass_matrix(points: np.ndarray, cells: np.ndarray, density) -> sp.csr_matrix
     N, _ = el.shape(qp)
 
     def blocks():
-        for sl in _chunks(len(cells)):
+        for sl in _chunks(len(cells), 3 * cells.shape[1]):
             _, det = shape_gradients(points, cells[sl], el, qp)
             Ms = np.einsum("e,eq,q,qa,qb->eab", rho[sl], det, qw, N, N)  # scalar (n, n)
             n = Ms.shape[1]

@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..core.errors import BonestrainError, InputError, SingularModelError
+from ..core.memory import release_free_memory
 from ..core.outdir import sweep_stale, tagged_name, working_dir  # PARDISO's out-of-core files live in the cwd
 from .ordering import have_metis, nested_dissection
 
@@ -51,7 +52,21 @@ class Factorization:
     _ooc_dir: object = None
     stats: dict = None
 
+    def release(self) -> None:
+        """Free the factor's memory now (PARDISO: phase -1 and its out-of-core
+        files); later solves raise. Without a call it goes with the object."""
+        finalizer = getattr(self, "_finalizer", None)
+        if finalizer is not None:
+            finalizer()
+        self._impl = self._matrix = None
+        # MKL frees the factor into the heap (its blocks are below the heap's
+        # mmap threshold, core/memory.py): without a trim its 0.8 GB stayed
+        # resident under everything that followed (measured on the demo)
+        release_free_memory()
+
     def solve(self, B: np.ndarray) -> np.ndarray:
+        if self._impl is None:
+            raise SolverError(f"{self.backend}: this factorization was released; factorize again")
         B = np.asarray(B, float)
         if self.backend.startswith("pardiso"):
             with working_dir(self._ooc_dir):  # out of core: the factor's files are read from the cwd
@@ -184,16 +199,16 @@ def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False
     PARDISO's own METIS on the DOF graph, "auto" = the first when pymetis is
     installed. The factor's size and flop count are kept in ``stats``.
 
-    ``backend = "pardiso-ooc"``: PARDISO out of core (iparm(60) = 2) for models
-    whose factor exceeds the memory: at most ``ooc_core_mb`` of the factor in
-    memory, the rest in files under ``$BONESTRAIN_OOC_DIR`` (default: the
-    system's temporary folder), removed with the factorization."""
+    ``backend = "pardiso-ooc"``: PARDISO out of core (iparm(60) = 2) for models whose factor exceeds
+    the memory: at most ``ooc_core_mb`` of it in memory, the rest in files under
+    ``$BONESTRAIN_OOC_DIR`` (default: the system's temporary folder), removed with the factorization."""
     backend = backend or available_backends()[0]
     if ordering not in ("auto", "supervariable", "pardiso"):  # before any out-of-core folder exists
         raise InputError(f"unknown ordering '{ordering}' (auto, supervariable, pardiso)")
     K = sp.csr_matrix(K)
     if upper and not backend.startswith("pardiso"):
         K = K + sp.triu(K, 1, format="csr").T
+    release_free_memory()  # the heap's free pages (the assembly's temporaries) go back before the factor comes
     t = time.perf_counter()
     if backend in ("pardiso", "pardiso-ooc"):
         import pypardiso
@@ -235,7 +250,7 @@ def factorize(K: sp.spmatrix, backend: str | None = None, *, upper: bool = False
                    "factor_gflop": int(np.int64(solver.get_iparm(19)) % 2**32) / 1e3}
         # pypardiso does not release MKL's memory when the solver object goes: without
         # this each dropped 300k-DOF factorization kept its 2 GB (measured)
-        weakref.finalize(f, _release_pardiso, solver, ooc_dir)
+        f._finalizer = weakref.finalize(f, _release_pardiso, solver, ooc_dir)
         return f
     if backend == "cholmod":
         from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky

@@ -59,7 +59,7 @@ def check_constrained(points: np.ndarray, fixed_dofs: np.ndarray, *, tol: float 
 
 
 REFINE_ABOVE = 1e-6  # relative residual (max |K u - f| on free DOFs / max |f|)
-RHS_BLOCK_BYTES = 100e6  # right-hand sides per solver call (and as much again for the solutions): 3 calls for the demo
+RHS_BLOCK_BYTES = 50e6  # right-hand sides per solver call: PARDISO takes ~3x the block besides; 50 MB blocks cost no time against 100 MB and 190 MB less peak (demo, measured)
 RESIDUAL_BLOCK = 16  # load cases per sparse product of the case-by-case residual check
 RESIDUAL_PROBES = 4  # random combinations of the load cases the residual is first judged on
 
@@ -83,14 +83,7 @@ class StaticModel:
     @classmethod
     def build(cls, K: sp.csr_matrix, points: np.ndarray, fixed_dofs, backend=None,
               rigid_modes: np.ndarray | None = None, ordering: str = "auto") -> "StaticModel":
-        fixed = np.unique(np.asarray(fixed_dofs, dtype=np.int64))
-        check_constrained(points, fixed, modes=rigid_modes)
-        diag = K.diagonal()
-        orphan = np.flatnonzero(diag <= 0)
-        if len(orphan):
-            raise SingularModelError(f"{len(orphan)} DOFs have no stiffness (DOF {orphan[0]}, "
-                                     f"node {orphan[0] // 3}, belongs to no element)")
-        free = np.setdiff1d(np.arange(K.shape[0]), fixed)
+        fixed, free = supported_dofs(K, points, fixed_dofs, rigid_modes)
         if backend == "amg":  # iterative, for models too large to factorize
             from .solvers import amg_solver
             R = rigid_body_modes(points) if rigid_modes is None else rigid_modes
@@ -108,9 +101,28 @@ class StaticModel:
         self.K = K
         return seconds
 
-    def solve(self, F: np.ndarray) -> StaticSolution:
+    def release(self) -> None:
+        """Free the factor now (PARDISO's memory), not when the model goes: what
+        follows a solve (the reactions, the caller's outputs) then does not
+        stack on it. The model can no longer solve; ``reactions`` still works."""
+        release = getattr(self.factor, "release", None)
+        if release is not None:
+            release()
+
+    def reactions(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """K u - f on the fixed DOFs (the support reactions), zero elsewhere."""
+        F2 = F[:, None] if F.ndim == 1 else F
+        U2 = U[:, None] if U.ndim == 1 else U
+        Rxn = np.zeros_like(F2)
+        if len(self.fixed_dofs):
+            Rxn[self.fixed_dofs] = self.K[self.fixed_dofs] @ U2 - F2[self.fixed_dofs]
+        return Rxn[:, 0] if F.ndim == 1 else Rxn
+
+    def solve(self, F: np.ndarray, *, release: bool = False) -> StaticSolution:
         """Displacements and reactions for load vectors F (3n[, k]) with zero
-        prescribed displacement on the fixed DOFs."""
+        prescribed displacement on the fixed DOFs. ``release``: the factor is
+        freed (:meth:`release`) before the reactions are formed, for a model
+        solved once (the unit solve: 215 MB of reactions off the demo's peak)."""
         F = np.asarray(F, float)
         one = F.ndim == 1
         F2 = F[:, None] if one else F
@@ -122,7 +134,12 @@ class StaticModel:
         width = max(1, int(RHS_BLOCK_BYTES // (8 * max(len(fr), 1))))
         for c0 in range(0, F2.shape[1], width):
             cs = slice(c0, min(F2.shape[1], c0 + width))
-            U[fr, cs] = self.factor.solve(F2[fr, cs])
+            # the block gathered straight into the column order the solver
+            # reads (one copy of it, not a row gather and then a transpose)
+            B = np.empty((len(fr), cs.stop - cs.start), order="F")
+            np.take(F2[:, cs], fr, axis=0, out=B, mode="clip")  # fr is in range: no bounds pass
+            U[fr, cs] = self.factor.solve(B)
+            del B
         t_subst = time.perf_counter() - t
         # the solver's residual K u - f on the free DOFs: one step of iterative
         # refinement where it exceeds REFINE_ABOVE of the load (a
@@ -134,9 +151,9 @@ class StaticModel:
         each = exact or rel > REFINE_ABOVE  # too few cases, or a combination failed: case by case
         if each:
             refined, rel = self._refine(U, F2)
-        Rxn = np.zeros_like(F2)
-        if len(fx):  # K u - f on the fixed DOFs: the support reactions
-            Rxn[fx] = self.K[fx] @ U - F2[fx]
+        if release:
+            self.release()
+        Rxn = self.reactions(U, F2)
         t_solve = time.perf_counter() - t
         sol = StaticSolution(U[:, 0] if one else U, Rxn[:, 0] if one else Rxn,
                              {"solve_s": t_solve, "substitution_s": t_subst, "factor_s": self.factor.factor_seconds,
@@ -168,6 +185,20 @@ class StaticModel:
         return refined, worst
 
 
+def supported_dofs(K: sp.csr_matrix, points: np.ndarray, fixed_dofs,
+                   rigid_modes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(fixed, free) DOFs of K held at ``fixed_dofs``, after the checks that the
+    supports remove every rigid-body mode and that every DOF has stiffness
+    (SingularModelError naming what is wrong otherwise)."""
+    fixed = np.unique(np.asarray(fixed_dofs, dtype=np.int64))
+    check_constrained(points, fixed, modes=rigid_modes)
+    orphan = np.flatnonzero(K.diagonal() <= 0)
+    if len(orphan):
+        raise SingularModelError(f"{len(orphan)} DOFs have no stiffness (DOF {orphan[0]}, "
+                                 f"node {orphan[0] // 3}, belongs to no element)")
+    return fixed, np.setdiff1d(np.arange(K.shape[0]), fixed)
+
+
 def residual_probe(K: sp.csr_matrix, U: np.ndarray, F: np.ndarray, free: np.ndarray) -> tuple[float, bool]:
     """The largest relative residual max|K u - f| / max|f| on the free DOFs of
     RESIDUAL_PROBES random combinations of the load cases, each case weighted
@@ -180,7 +211,9 @@ def residual_probe(K: sp.csr_matrix, U: np.ndarray, F: np.ndarray, free: np.ndar
     k = F.shape[1]
     if k <= 2 * RESIDUAL_PROBES:
         return 0.0, True
-    scale = np.maximum(np.abs(F).max(axis=0), 1e-300)
+    # max |f| per case by two reductions: np.abs(F) would be a second F (215 MB
+    # for the demo, at the solve's peak)
+    scale = np.maximum(np.maximum(F.max(axis=0), -F.min(axis=0)), 1e-300)
     W = np.random.default_rng(0).standard_normal((k, RESIDUAL_PROBES)) / scale[:, None]
     FW = F @ W
     R = (K @ (U @ W) - FW)[free]
