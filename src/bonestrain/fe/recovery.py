@@ -336,15 +336,27 @@ def nodal_average_operators(points: np.ndarray, cells: np.ndarray, nodes: np.nda
     node = pos[c[e_loc, slot]]
     w = vol[e_loc]
     w = w / np.bincount(node, weights=w, minlength=len(nodes))[node]
-    rows = np.broadcast_to((6 * node[:, None] + np.arange(6))[:, :, None, None], B.shape).ravel()
-    cols = np.broadcast_to((3 * c[e_loc][:, None, :, None] + np.arange(3)), B.shape).ravel()
-    shape = (6 * len(nodes), 3 * n)
-    S_eps = sp.csr_matrix(((w[:, None, None, None] * B).ravel(), (rows, cols)), shape=shape)
+    # summed as (6 x 3) blocks of (node, mesh node) pairs, as the stiffness is
+    # (assembly.scatter_blocks): one sort of the pairs' keys instead of one of
+    # every scalar entry (the scalar COO -> CSR took 0.5 s of each 0.7 s call)
+    keys, slot_of = np.unique((node[:, None] * n + c[e_loc]).ravel(), return_inverse=True)
+    indptr = np.r_[0, np.cumsum(np.bincount(keys // n, minlength=len(nodes)))]
+
+    def summed(W: np.ndarray) -> sp.csr_matrix:  # (p, 6, ne, 3) weighted pieces -> CSR
+        blocks = np.empty((len(keys), 6, 3))
+        for r in range(6):
+            for d in range(3):
+                blocks[:, r, d] = np.bincount(slot_of, weights=W[:, r, :, d].ravel(), minlength=len(keys))
+        S = sp.bsr_matrix((blocks, keys % n, indptr), shape=(6 * len(nodes), 3 * n)).tocsr()
+        S.eliminate_zeros()  # a strain row's block has zeros where its DOF does not enter
+        return S
+
+    S_eps = summed(w[:, None, None, None] * B)
     S_sig = None
     if D is not None:
         D = np.asarray(D, float)
         D = D[0] if D.ndim == 3 and len(D) == 1 else D  # one material given as a stack of one
         De = D[elems][e_loc] if D.ndim == 3 else D[None]
         DB = np.matmul(De, B.reshape(p, 6, ne * 3)).reshape(B.shape)
-        S_sig = sp.csr_matrix(((w[:, None, None, None] * DB).ravel(), (rows, cols)), shape=shape)
+        S_sig = summed(w[:, None, None, None] * DB)
     return S_eps, S_sig
