@@ -29,7 +29,7 @@ def save_solution(sol, folder: Path) -> None:
     """A UnitSolution: U.npy (dense), the reactions as their non-zero rows."""
     arrays = {"U": sol.U}
     R = np.asarray(sol.reactions)
-    rows = np.flatnonzero(np.abs(R).max(axis=1) > 0)
+    rows = np.flatnonzero(R.any(axis=1))  # the non-zero rows (no |R| copy of a 215 MB matrix)
     arrays["reaction_rows"], arrays["reaction_values"], arrays["n_dof"] = rows, R[rows], np.array(R.shape)
     for k in ("rigid_acceleration", "inertial_forces"):
         v = getattr(sol, k, None)

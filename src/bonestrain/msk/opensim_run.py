@@ -8,6 +8,8 @@ before anything is loaded.
 """
 from __future__ import annotations
 
+import functools
+import os
 import time
 from pathlib import Path
 
@@ -446,7 +448,19 @@ def parent_body_scale(model_path, joint: str) -> tuple[str, float | None]:
     """(parent body of ``joint``, the mean scale factor of that body's first
     attached mesh, or None without one): how far ScaleTool scaled the body
     (gait2392's femur of a scaled subject). DecomposeCF scales the knee's
-    intercondylar distance by it (msk.knee_contact.INTERCONDYLAR_M)."""
+    intercondylar distance by it (msk.knee_contact.INTERCONDYLAR_M).
+    Kept per model file (path, size, mtime) and joint: a run asks twice (the
+    knee-contact stage and the FE's condylar loads), and each asking loaded
+    the model (0.5 s)."""
+    try:
+        st = os.stat(model_path)
+    except OSError:  # not there: the model's loading says so
+        return _parent_body_scale.__wrapped__(os.fspath(model_path), 0, 0, joint)
+    return _parent_body_scale(os.fspath(model_path), st.st_size, st.st_mtime_ns, joint)
+
+
+@functools.lru_cache(maxsize=8)
+def _parent_body_scale(model_path: str, _size: int, _mtime_ns: int, joint: str) -> tuple[str, float | None]:
     model = _connected_model(model_path)
     js = model.getJointSet()
     if not js.contains(joint):
