@@ -132,8 +132,27 @@ ROUNDOFF_PERCENT = re.compile(r"(change.*(percent|pct))", re.IGNORECASE)
 SCALED_ERROR = re.compile(r"_error_rel(_each_time_point)?$")
 
 
-def roundoff_tolerance(key: str, rtol: float) -> float:
+# a residual or a difference in newtons (newton metres) of the loads of a record
+# (the FE equilibrium's residual of a 4 kN load, 3e-8 N; the FE ankle support
+# against OpenSim's after the segment's inertia, 0.003 N) is round-off of those
+# loads: judged within rtol of the largest force (moment) of its own record, not
+# of itself (a summation order moves 3e-8 N by 6e-9 N, 1.5e-12 of the load)
+FORCE_ROUNDOFF = re.compile(r"(residual|minus_inertia)_(N|Nm)$")
+
+
+def record_scale(key: str, numbers: dict) -> float:
+    """The largest magnitude among ``key``'s siblings in the same unit (``_N`` or ``_Nm``)."""
+    prefix, _, name = key.rpartition("/")
+    unit = "_Nm" if name.endswith("_Nm") else "_N"
+    vals = [abs(v) for k, v in numbers.items() if k.rpartition("/")[0] == prefix and k.endswith(unit)
+            and isinstance(v, float) and math.isfinite(v)]
+    return max(vals, default=0.0)
+
+
+def roundoff_tolerance(key: str, rtol: float, numbers: dict | None = None) -> float:
     """The absolute tolerance of a round-off diagnostic or scaled error ``key`` (0: none, judged relative)."""
+    if numbers is not None and FORCE_ROUNDOFF.search(key):
+        return max(rtol, rtol * record_scale(key, numbers))
     if ROUNDOFF_RESIDUAL.search(key) or SCALED_ERROR.search(key):
         return rtol
     if ROUNDOFF_PERCENT.search(key):
@@ -164,7 +183,7 @@ def compare(a: dict, b: dict, rtol: float) -> list[str]:
                 bad.append(f"{k}: text differs")
             continue
         scale = max((abs(v) for v in xs if isinstance(v, float) and math.isfinite(v)), default=0.0)
-        atol = roundoff_tolerance(k, rtol)
+        atol = roundoff_tolerance(k, rtol, a)
         if SOLVER_RESIDUAL.search(k) and all(isinstance(v, float) and 0 <= v <= SOLVER_RESIDUAL_LIMIT
                                              for v in xs + ys):
             continue

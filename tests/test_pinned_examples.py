@@ -35,3 +35,22 @@ def test_the_example_gives_the_numbers_pinned_before_the_redesign(name, data_roo
     now = {k: v for k, v in pins.pinned_numbers(out).items() if k in pinned}
     assert set(now) == set(pinned)  # every pinned quantity is still written
     assert pins.compare(pinned, now, 1e-9) == []
+
+
+def test_a_force_residual_is_judged_on_the_loads_of_its_record():
+    """A residual in N (N m) of an equilibrium check is round-off of the loads
+    beside it: a change of 1.5e-12 of a 4 kN load passes, a change of 1e-8 of
+    it (4e-5 N) does not, and a quantity that is no residual is still judged
+    relative to itself."""
+    pins = _pins()
+    rec = "results/summary.json/checks/equilibrium/"
+    pinned = {rec + "max_force_residual_N": 2.65e-08, rec + "max_net_applied_force_N": 3988.5,
+              rec + "max_moment_residual_Nm": 9.0e-09, rec + "support_reaction_max_moment_Nm": 17.6,
+              "results/summary.json/x/peak_N": 100.0}
+    ok = dict(pinned, **{rec + "max_force_residual_N": 3.26e-08, rec + "max_moment_residual_Nm": 1.08e-08})
+    assert pins.compare(pinned, ok, 1e-9) == []
+    bad = dict(ok, **{rec + "max_force_residual_N": 4e-05})
+    assert [b.split(":")[0] for b in pins.compare(pinned, bad, 1e-9)] == [rec + "max_force_residual_N"]
+    bad = dict(ok, **{rec + "max_moment_residual_Nm": 1e-7})
+    assert [b.split(":")[0] for b in pins.compare(pinned, bad, 1e-9)] == [rec + "max_moment_residual_Nm"]
+    assert pins.compare(pinned, dict(ok, **{"results/summary.json/x/peak_N": 100.0 + 1e-6}), 1e-9) != []

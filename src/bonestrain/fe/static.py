@@ -59,7 +59,12 @@ def check_constrained(points: np.ndarray, fixed_dofs: np.ndarray, *, tol: float 
 
 
 REFINE_ABOVE = 1e-6  # relative residual (max |K u - f| on free DOFs / max |f|)
-RHS_BLOCK_BYTES = 50e6  # right-hand sides per solver call: PARDISO takes ~3x the block besides; 50 MB blocks cost no time against 100 MB and 190 MB less peak (demo, measured)
+#: right-hand sides per solver call (and as much again for the solutions). Each
+#: call streams the whole factor, so wider is faster, but PARDISO takes about
+#: three times the block besides: on the demo 100 MB blocks (3 calls) solved
+#: the 150 cases in 2.1 s at +820 MB, 50 MB blocks (5 calls) in 2.5 s at +640 MB
+#: (benchmarks/solve_blocks.py); the peak memory is the scarcer of the two
+RHS_BLOCK_BYTES = 50e6
 RESIDUAL_BLOCK = 16  # load cases per sparse product of the case-by-case residual check
 RESIDUAL_PROBES = 4  # random combinations of the load cases the residual is first judged on
 
