@@ -68,8 +68,11 @@ def release_free_memory() -> bool:
     them. The next factorization's factor (mapped by MKL, not taken from the
     heap) then lands on top: measured on the demo's stiffness, 600 MB of free
     heap after a factorization and its solves went back with one call. Called
-    where a stage ends and before every factorization; it costs a walk of the
-    heap (milliseconds) and changes no number. Returns whether it ran (glibc)."""
+    before every factorization and when a factor is released (fe.solvers),
+    where the pages would otherwise lie under the next factor; not where every
+    stage ends, which lowered no peak (demo: 2541 against 2533 MB) and made the
+    next stage fault its pages in again. It costs a walk of the heap
+    (milliseconds) and changes no number. Returns whether it ran (glibc)."""
     import gc
     gc.collect()
     if not sys.platform.startswith("linux"):

@@ -12,7 +12,6 @@ from pathlib import Path
 from ..core import log as blog
 from ..core.cache import StageCache
 from ..core.errors import InputError
-from ..core.memory import release_free_memory
 from ..core.provenance import input_digest
 
 _log = blog.get_logger(__name__)
@@ -88,4 +87,3 @@ class StageEnv:
             # the process's peak resident memory so far (monotonic): the stage
             # where it rises is the one that needs the memory (issue 22)
             self.peak_rss_mb[name] = peak_rss_mb()
-            release_free_memory()  # the stage's freed temporaries leave the next stage's peak
