@@ -251,12 +251,15 @@ from bonestrain.core.memory import release_free_memory, tune_allocator
 tune_allocator()
 def rss():
     return int([ln for ln in open('/proc/self/status') if ln.startswith('VmRSS')][0].split()[1]) // 1024
-big = [np.ones(8 * 2**20) for _ in range(8)]  # 8 x 64 MB from the heap
-pin = np.ones(1000)  # a live block above them keeps the heap's top from shrinking
+big = [np.ones(8 * 2**20) for _ in range(6)]  # 6 x 64 MB from the heap (below its 256 MB mmap threshold)
+# a live block above them keeps the heap's top from shrinking: 4 MB, so that no
+# free chunk lower in the heap can take it (a small one landed below them in CI)
+pin = np.ones(2**19)
 del big
 before = rss()
 print(before, rss() if not release_free_memory() else rss())
 """
     before, after = map(int, subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                             check=True).stdout.split())
-    assert before - after >= 400, (before, after)  # of the 512 MB freed
+    assert before > 384, f"the freed 384 MB were already gone ({before} MB resident): the test's premise failed"
+    assert before - after >= 300, (before, after)  # of the 384 MB freed
