@@ -390,3 +390,31 @@ def test_adjoint_responses_equal_the_unit_solutions_read_at_the_same_rows(tube, 
     # the base material's solution reads differently: the adjoint used the other K
     base = rows @ solve_load_model(tube, mat, lm).U
     assert np.abs(GU - base).max() > 1e-3 * np.abs(direct).max()
+
+
+def test_adjoint_responses_with_the_iterative_solver_agree_with_the_direct_one(tube):
+    """Issue 22: with ``[run] solver = "amg"`` the reciprocity solve goes through
+    AMG-CG on the free block (it cannot drop K as the factorization does); its
+    gauge readings and reaction resultant equal the direct solver's to the CG
+    tolerance, and the released solver refuses a later solve."""
+    pytest.importorskip("pyamg")
+    from bonestrain.coupling.boundary import adjoint_responses
+    from bonestrain.fe.solvers import SolverError
+    from bonestrain.fe.static import StaticModel
+    lh = _history()
+    mat = homogeneous(len(tube.cells))
+    lm = _lm(tube, lh, mat, "held_distal")
+    rng = np.random.default_rng(5)
+    rows = np.zeros((4, 3 * len(tube.points)))
+    for i in range(4):
+        rows[i, rng.integers(0, rows.shape[1], 12)] = rng.normal(size=12)
+    GU, reac, t_direct = adjoint_responses(tube, mat, lm, rows)
+    GU_amg, reac_amg, t_amg = adjoint_responses(tube, mat, lm, rows, backend="amg")
+    assert t_amg["backend"] == "amg-cg" and t_direct["backend"].startswith("pardiso")
+    assert np.abs(GU_amg - GU).max() <= 1e-5 * np.abs(GU).max()
+    assert np.abs(reac_amg - reac).max() <= 1e-5 * np.abs(reac).max()
+    from bonestrain.coupling.boundary import load_model_stiffness
+    sm = StaticModel.build(load_model_stiffness(tube, mat, lm), tube.points, lm.fixed_dofs, backend="amg")
+    sm.release()
+    with pytest.raises(SolverError, match="released"):
+        sm.factor.solve(np.ones(len(sm.free_dofs)))

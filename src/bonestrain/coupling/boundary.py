@@ -327,8 +327,7 @@ def adjoint_responses(mesh, material, lm, G, *, backend=None) -> tuple[np.ndarra
     rows = np.vstack([G[:, fr].toarray(), H])
     t = time.perf_counter()
     Y = factor.solve(rows.T)  # (n_free, rows)
-    if hasattr(factor, "release"):
-        factor.release()
+    factor.release()
     F = lm.unit_loads
     resp = Y.T @ F[fr]
     timings.update({"factorization_s": factor.factor_seconds, "adjoint_solve_s": time.perf_counter() - t,

@@ -114,7 +114,8 @@ def scatter_blocks(cells, blocks_iter, n_dof) -> sp.csr_matrix:
     return sp.bsr_matrix((acc.transpose(2, 0, 1), cols, indptr), shape=(n_dof, n_dof)).tocsr()
 
 
-def _chunks(m, dofs_per_element: int = 12):
+def _chunks(m: int, dofs_per_element: int):
+    """Slices of at most CHUNK elements whose (m, d, d) element matrices fit CHUNK_BYTES."""
     per = int(max(1, min(CHUNK, CHUNK_BYTES // (8 * dofs_per_element ** 2))))
     for s in range(0, m, per):
         yield slice(s, min(m, s + per))

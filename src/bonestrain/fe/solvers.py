@@ -13,7 +13,7 @@ import shutil
 import time
 import warnings
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -51,13 +51,13 @@ class Factorization:
     _matrix: object = None
     _ooc_dir: object = None
     stats: dict = None
+    _finalizer: object = field(default=None, repr=False)  # PARDISO's memory freed with the object (factorize)
 
     def release(self) -> None:
         """Free the factor's memory now (PARDISO: phase -1 and its out-of-core
         files); later solves raise. Without a call it goes with the object."""
-        finalizer = getattr(self, "_finalizer", None)
-        if finalizer is not None:
-            finalizer()
+        if self._finalizer is not None:
+            self._finalizer()
         self._impl = self._matrix = None
         # MKL frees the factor into the heap (its blocks are below the heap's
         # mmap threshold, core/memory.py): without a trim its 0.8 GB stayed
@@ -287,8 +287,14 @@ class AMGSolver:
     maxiter: int = 2000
     iterations: list = None
 
+    def release(self) -> None:
+        """Drop the hierarchy and the matrix (as Factorization.release); later solves raise."""
+        self._ml = self._K = None
+
     def solve(self, B: np.ndarray) -> np.ndarray:
         import scipy.sparse.linalg as spla
+        if self._ml is None:
+            raise SolverError("amg: this solver was released; set it up again")
         B = np.asarray(B, float)
         cols = B.reshape(self.n, -1)
         X = np.zeros_like(cols)

@@ -110,9 +110,7 @@ class StaticModel:
         """Free the factor now (PARDISO's memory), not when the model goes: what
         follows a solve (the reactions, the caller's outputs) then does not
         stack on it. The model can no longer solve; ``reactions`` still works."""
-        release = getattr(self.factor, "release", None)
-        if release is not None:
-            release()
+        self.factor.release()
 
     def reactions(self, U: np.ndarray, F: np.ndarray) -> np.ndarray:
         """K u - f on the fixed DOFs (the support reactions), zero elsewhere."""

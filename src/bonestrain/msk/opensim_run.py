@@ -454,9 +454,10 @@ def parent_body_scale(model_path, joint: str) -> tuple[str, float | None]:
     the model (0.5 s)."""
     try:
         st = os.stat(model_path)
-    except OSError:  # not there: the model's loading says so
-        return _parent_body_scale.__wrapped__(os.fspath(model_path), 0, 0, joint)
-    return _parent_body_scale(os.fspath(model_path), st.st_size, st.st_mtime_ns, joint)
+        stamp = (st.st_size, st.st_mtime_ns)
+    except OSError:  # not there: the model's loading says so (an exception is never kept)
+        stamp = (0, 0)
+    return _parent_body_scale(os.fspath(model_path), *stamp, joint)
 
 
 @functools.lru_cache(maxsize=8)
